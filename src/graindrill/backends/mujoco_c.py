@@ -1,0 +1,26 @@
+"""The MuJoCo C engine backend: the host ``MjData`` is the state itself."""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from graindrill.backends.base import Backend
+
+
+class MujocoCBackend(Backend):
+    """Steps with ``mujoco.mj_step``; ``sync`` is free."""
+
+    name = "mujoco_c"
+
+    def set_ctrl(self, ctrl: np.ndarray) -> None:
+        self.data.ctrl[:] = ctrl
+
+    def set_xfrc_applied(self, wrench: np.ndarray) -> None:
+        self.data.xfrc_applied[:] = wrench
+
+    def step(self, nstep: int = 1) -> None:
+        mujoco.mj_step(self.model, self.data, nstep)
+
+    def sync(self) -> mujoco.MjData:
+        return self.data

@@ -1,0 +1,79 @@
+"""Pose and motion read-outs of the machine (spec section 4), from a host ``MjData``.
+
+World frame z up; shell frame x forward (see :mod:`graindrill.machine.params`).
+Quaternions are MuJoCo's w,x,y,z.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def quat_from_heading_pitch_roll(heading_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
+    """Quaternion (w,x,y,z) turning the shell frame's x onto the forward direction
+    (cos p cos h, cos p sin h, sin p), then rolled by ``roll`` about it: R = Rz(h) Ry(-p) Rx(r)."""
+    h, p, r = (math.radians(a) for a in (heading_deg, pitch_deg, roll_deg))
+
+    def axis_angle(axis: tuple[float, float, float], angle: float) -> np.ndarray:
+        s = math.sin(0.5 * angle)
+        return np.array([math.cos(0.5 * angle), axis[0] * s, axis[1] * s, axis[2] * s])
+
+    return quat_mul(quat_mul(axis_angle((0, 0, 1), h), axis_angle((0, 1, 0), -p)), axis_angle((1, 0, 0), r))
+
+
+def quat_mul(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Hamilton product of two w,x,y,z quaternions."""
+    aw, ax, ay, az = a
+    bw, bx, by, bz = b
+    return np.array([
+        aw * bw - ax * bx - ay * by - az * bz,
+        aw * bx + ax * bw + ay * bz - az * by,
+        aw * by - ax * bz + ay * bw + az * bx,
+        aw * bz + ax * by - ay * bx + az * bw,
+    ])
+
+
+def quat_conj(q: np.ndarray) -> np.ndarray:
+    return np.array([q[0], -q[1], -q[2], -q[3]])
+
+
+def rotmat(q: np.ndarray) -> np.ndarray:
+    """3x3 rotation matrix of a w,x,y,z quaternion (columns = body axes in world)."""
+    w, x, y, z = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def heading_pitch(forward: np.ndarray) -> tuple[float, float]:
+    """Heading (azimuth about z from +x) and pitch (elevation) of a direction, degrees.
+
+    Heading is ill-defined for a vertical axis; it is then whatever the small horizontal
+    components give."""
+    fx, fy, fz = forward
+    return math.degrees(math.atan2(fy, fx)), math.degrees(math.atan2(fz, math.hypot(fx, fy)))
+
+
+def twist_about_x(q0: np.ndarray, q: np.ndarray) -> float:
+    """Roll of ``q`` relative to ``q0`` about the shell's own x axis (swing-twist), radians in (-pi, pi]."""
+    rel = quat_mul(quat_conj(q0), q)
+    return 2.0 * math.atan2(rel[1], rel[0]) if rel[0] != 0 or rel[1] != 0 else 0.0
+
+
+def wrap_pi(a: float) -> float:
+    return (a + math.pi) % (2.0 * math.pi) - math.pi
+
+
+def slip(lead: float, omega: float, v_axial: float) -> float:
+    """Slip rate of a screw, spec eq. 4: s = (P w / 2 pi - v_x) / (P w / 2 pi).
+
+    ``lead`` P in m, ``omega`` drive speed in rad/s, ``v_axial`` machine speed along the
+    screw axis in m/s. NaN when the screw does not turn."""
+    v_screw = lead * omega / (2.0 * math.pi)
+    if abs(v_screw) < 1e-12:
+        return math.nan
+    return (v_screw - v_axial) / v_screw

@@ -1,0 +1,75 @@
+"""Run outputs, written as the run goes so an interrupted run leaves valid files.
+
+- ``timeseries.csv``: one row per output interval, flushed after every row;
+- ``summary.json``: rewritten atomically (temp file + rename) at start, periodically and
+  at the end, with ``"complete": false`` until the run finishes.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import os
+from pathlib import Path
+from typing import Any
+
+
+class TimeseriesWriter:
+    """CSV with a fixed header; each row is flushed to disk at once."""
+
+    def __init__(self, path: Path, columns: list[str]) -> None:
+        self.path = path
+        self.columns = columns
+        self._fh = open(path, "w", newline="")
+        self._csv = csv.writer(self._fh)
+        self._csv.writerow(columns)
+        self._fh.flush()
+        self.rows = 0
+
+    def write(self, row: dict[str, float]) -> None:
+        self._csv.writerow([_fmt(row.get(c, math.nan)) for c in self.columns])
+        self._fh.flush()
+        self.rows += 1
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.flush()
+            os.fsync(self._fh.fileno())
+            self._fh.close()
+
+
+def _fmt(v: Any) -> str:
+    if isinstance(v, float):
+        return "nan" if math.isnan(v) else f"{v:.9g}"
+    return str(v)
+
+
+def _clean(obj: Any) -> Any:
+    """JSON-safe: NaN/inf become null."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def write_json_atomic(path: Path, data: dict[str, Any]) -> None:
+    """Write ``data`` as JSON to ``path`` through a temp file and rename (never half-written)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(_clean(data), indent=2, sort_keys=True) + "\n")
+    os.replace(tmp, path)
+
+
+def read_timeseries(path: Path) -> dict[str, list[float]]:
+    """Read a timeseries.csv back into columns of floats."""
+    with open(path, newline="") as fh:
+        reader = csv.reader(fh)
+        header = next(reader)
+        cols: dict[str, list[float]] = {h: [] for h in header}
+        for row in reader:
+            for h, v in zip(header, row):
+                cols[h].append(float(v))
+    return cols

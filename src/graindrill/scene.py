@@ -1,0 +1,219 @@
+"""Scene files: what to simulate, validated into frozen dataclasses.
+
+A scene is a TOML file (read with ``tomllib``) with the tables below; every key has a
+default, a unit and an allowed range (``graindrill scene-reference`` prints them). Unknown
+keys, wrong types and out-of-range values raise one :class:`InputError` naming the field.
+
+``[effects]`` lists what the scene calls for; an effect it does not list is never
+imported, built, allocated or stepped (see :mod:`graindrill.effects`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from graindrill.errors import InputError
+from graindrill.fields import build, param
+from graindrill.machine.params import ROTOR_NAMES, MachineParams
+from graindrill.schedule import Schedule
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+
+@dataclasses.dataclass(frozen=True)
+class Pose:
+    """Initial pose of the shell frame in the world (z up, gravity -z)."""
+
+    position: tuple[float, float, float] = param((0.0, 0.0, 0.0), unit="m", lo=-100.0, hi=100.0,
+                                                 doc="shell frame origin (mid-length on the axis), world frame")
+    heading_deg: float = param(0.0, unit="deg", lo=-360.0, hi=360.0, doc="azimuth of the forward axis about z, from +x")
+    pitch_deg: float = param(0.0, unit="deg", lo=-90.0, hi=90.0, doc="elevation of the forward axis; -90 = nose straight down")
+    roll_deg: float = param(0.0, unit="deg", lo=-360.0, hi=360.0, doc="roll about the forward axis")
+    depth: float | None = param(None, unit="m", lo=0.0, hi=50.0,
+                                doc="with grain: depth of the machine's highest point below the free surface; replaces position z")
+
+
+@dataclasses.dataclass(frozen=True)
+class Rotors:
+    """Speed schedules (drive rpm, positive = forward) of the five rotors.
+
+    ``screws`` applies to screws 1-4 unless ``screw1`` .. ``screw4`` override it.
+    """
+
+    screws: Schedule = dataclasses.field(default_factory=Schedule)
+    screw1: Schedule | None = None
+    screw2: Schedule | None = None
+    screw3: Schedule | None = None
+    screw4: Schedule | None = None
+    conveyor: Schedule = dataclasses.field(default_factory=Schedule)
+
+    def schedule(self, rotor: str) -> Schedule:
+        """The schedule in force for ``rotor`` (one of ROTOR_NAMES)."""
+        own = getattr(self, rotor)
+        if own is not None:
+            return own
+        return self.screws
+
+
+@dataclasses.dataclass(frozen=True)
+class Physics:
+    """Rigid-body engine settings."""
+
+    backend: str = param("mujoco_c", choices=("mujoco_c", "mujoco_warp"), doc="MuJoCo C engine or MuJoCo-Warp")
+    device: str = param("cpu", choices=("cpu", "cuda"), doc="where warp kernels run (MuJoCo-Warp and grain)")
+    timestep: float = param(5e-4, unit="s", lo=1e-6, hi=1e-2, doc="MuJoCo step")
+    floor: bool = param(False, doc="add a rigid floor plane at z = 0 (rigid-only scenes)")
+    model: str = param("", doc="MJCF file used instead of building the machine from [machine] (must keep the detector's names)")
+    gravity: tuple[float, float, float] = param((0.0, 0.0, -9.8), unit="m/s2", lo=-100.0, hi=100.0, doc="gravity, world frame")
+
+
+@dataclasses.dataclass(frozen=True)
+class Output:
+    """What the runner writes and how often."""
+
+    dir: str = param("", doc="output directory; empty = out/<scene name>; `--out` overrides")
+    interval: float = param(0.01, unit="s", lo=1e-5, hi=10.0, doc="simulated time between timeseries rows")
+
+
+@dataclasses.dataclass(frozen=True)
+class Effects:
+    """The effects a scene calls for; nothing else is built."""
+
+    grain: str = param("none", choices=("none", "dem", "rft"), doc="grain model")
+    conveyor: bool = param(False, doc="conveyor transport report (needs grain)")
+    sensors: bool = param(False, doc="grain-condition field and the machine's sensors")
+    far_field: bool = param(False, doc="far-field overburden pressure on the bed's top")
+    recording: bool = param(False, doc="write a Rerun .rrd recording")
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """A validated scene."""
+
+    name: str = param("scene", doc="scene name (output folder name)")
+    description: str = param("", doc="free text")
+    duration: float = param(1.0, unit="s", lo=0.0, hi=1e4, lo_open=True, doc="simulated time")
+    seed: int = param(0, lo=0, hi=2**31 - 1, doc="random seed (beds, sensor noise)")
+    machine: MachineParams = dataclasses.field(default_factory=MachineParams)
+    pose: Pose = dataclasses.field(default_factory=Pose)
+    rotors: Rotors = dataclasses.field(default_factory=Rotors)
+    physics: Physics = dataclasses.field(default_factory=Physics)
+    output: Output = dataclasses.field(default_factory=Output)
+    effects: Effects = dataclasses.field(default_factory=Effects)
+    grain: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    """Raw ``[grain]`` table, validated by the grain effect that the scene selects."""
+
+    def check(self, prefix: str = "", source: str | None = None) -> None:
+        limit = self.machine.motor_max_speed_rpm
+        for rotor in ROTOR_NAMES:
+            sched = self.rotors.schedule(rotor)
+            field = f"rotors.{rotor}" if getattr(self.rotors, rotor) is not None else "rotors.screws"
+            if rotor == "conveyor":
+                field = "rotors.conveyor"
+            if sched.peak_rpm() > limit:
+                key = "rpm" if sched.kind == "constant" else "values"
+                raise InputError(f"{field}.{key}", sched.peak_rpm(),
+                                 f"|speed| <= machine.motor_max_speed_rpm = {limit:g} rpm", source)
+        if self.effects.grain == "none":
+            if self.grain:
+                raise InputError("grain", dict(self.grain), "no [grain] table unless effects.grain is 'dem' or 'rft'", source)
+            if self.effects.conveyor:
+                raise InputError("effects.conveyor", True, "false unless effects.grain is 'dem' (conveyor transport needs grain)", source)
+            if self.pose.depth is not None:
+                raise InputError("pose.depth", self.pose.depth, "unset without grain (use pose.position)", source)
+        if self.output.interval < self.physics.timestep:
+            raise InputError("output.interval", self.output.interval, f">= physics.timestep = {self.physics.timestep:g} s", source)
+
+    @property
+    def n_steps(self) -> int:
+        """MuJoCo steps in the run."""
+        return int(math.ceil(self.duration / self.physics.timestep - 1e-9))
+
+
+_TABLE_FIELDS = {"machine", "pose", "rotors", "physics", "output", "effects"}
+
+
+def _build_rotors(table: Mapping[str, Any], source: str | None) -> Rotors:
+    allowed = ("screws", *ROTOR_NAMES)
+    kwargs: dict[str, Any] = {}
+    for key, value in table.items():
+        if key not in allowed:
+            raise InputError("rotors." + key, value, "one of the keys " + ", ".join(allowed), source)
+        if not isinstance(value, Mapping):
+            raise InputError("rotors." + key, value, "a table (kind, rpm, start, times, values)", source)
+        kwargs[key] = build(Schedule, value, f"rotors.{key}.", source)
+    return Rotors(**kwargs)
+
+
+def scene_from_dict(data: Mapping[str, Any], source: str | None = None) -> Scene:
+    """Validate a parsed scene mapping into a :class:`Scene`."""
+    data = dict(data)
+    rotors = data.pop("rotors", {})
+    grain = data.pop("grain", {})
+    if not isinstance(rotors, Mapping):
+        raise InputError("rotors", rotors, "a table", source)
+    if not isinstance(grain, Mapping):
+        raise InputError("grain", grain, "a table", source)
+    base = build(Scene, data, "", source)
+    scene = dataclasses.replace(base, rotors=_build_rotors(rotors, source), grain=dict(grain))
+    scene.check("", source)
+    return scene
+
+
+def _set_dotted(data: dict[str, Any], key: str, value: Any) -> None:
+    parts = key.split(".")
+    node = data
+    for p in parts[:-1]:
+        nxt = node.setdefault(p, {})
+        if not isinstance(nxt, dict):
+            raise InputError(key, value, f"{p} is not a table", "--set")
+        node = nxt
+    node[parts[-1]] = value
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """Parse one ``--set key=value``; the value is read as TOML (``1.5``, ``true``, ``"x"``, ``[1,2]``)."""
+    if "=" not in text:
+        raise InputError("--set", text, "key=value, e.g. rotors.screws.rpm=240", None)
+    key, raw = text.split("=", 1)
+    key = key.strip()
+    try:
+        value = tomllib.loads(f"v = {raw.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        value = raw.strip()  # bare word: a string
+    return key, value
+
+
+def load_scene(path: str | Path | None, overrides: list[str] | tuple[str, ...] = ()) -> Scene:
+    """Read, override (``--set``) and validate a scene file. ``None`` loads the default scene."""
+    from graindrill.paths import scenes_dir
+
+    if path is None:
+        path = scenes_dir() / "default.toml"
+    path = Path(path)
+    source = str(path)
+    if not path.is_file():
+        candidate = scenes_dir() / path.name
+        if path.parent == Path(".") and candidate.is_file():
+            path = candidate
+        elif not path.suffix and (scenes_dir() / (path.name + ".toml")).is_file():
+            path = scenes_dir() / (path.name + ".toml")
+        else:
+            raise InputError("scene", str(path), "an existing .toml file, or a scene name in " + str(scenes_dir()), None)
+        source = str(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError("scene", str(path), f"valid TOML ({exc})", None) from None
+    for item in overrides:
+        key, value = parse_override(item)
+        _set_dotted(data, key, value)
+    return scene_from_dict(data, source)

@@ -1,0 +1,273 @@
+"""The simulation loop: one machine in a backend, plus the effects a scene calls for.
+
+``Simulation.step()``: speed targets from the schedules -> each effect's ``before_step``
+-> backend step -> each effect's ``after_step``. Nothing physics-specific lives here.
+``Simulation.run()`` writes ``timeseries.csv`` and ``summary.json`` as it goes.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+
+from graindrill import effects as effects_mod
+from graindrill.backends import make_backend
+from graindrill.errors import SimulationError
+from graindrill.kinematics import heading_pitch, quat_from_heading_pitch_roll, rotmat, slip, twist_about_x, wrap_pi
+from graindrill.machine.mjcf import build_model
+from graindrill.machine.model_file import load_model_file
+from graindrill.machine.params import RPM, ROTOR_NAMES
+from graindrill.outputs import TimeseriesWriter, write_json_atomic
+from graindrill.scene import Scene
+
+SCREWS = ROTOR_NAMES[:4]
+
+
+class Simulation:
+    """A scene made runnable: MuJoCo model, backend, effects, read-outs."""
+
+    def __init__(self, scene: Scene) -> None:
+        self.scene = scene
+        self.params = scene.machine
+        effects_mod.check_available(scene)
+        phys = scene.physics
+        if phys.model:
+            self.model: mujoco.MjModel = load_model_file(phys.model)
+            self.model.opt.timestep = phys.timestep
+        else:
+            self.model = build_model(self.params, timestep=phys.timestep, floor=phys.floor)
+        self.model.opt.gravity[:] = phys.gravity
+        self.data = mujoco.MjData(self.model)
+        m = self.model
+        self.shell_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "shell")
+        self.body_ids = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("shell", *ROTOR_NAMES)}
+        self.actuator_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{r}_motor") for r in ROTOR_NAMES])
+        joint_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge") for r in ROTOR_NAMES]
+        self.rotor_dof = np.array([m.jnt_dofadr[j] for j in joint_ids])
+        free = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "shell_free")
+        self.free_qpos = int(m.jnt_qposadr[free])
+        self.free_dof = int(m.jnt_dofadr[free])
+        self.schedules = [scene.rotors.schedule(r) for r in ROTOR_NAMES]
+        self.set_pose(np.array(scene.pose.position, dtype=float))
+        self.time = 0.0
+        self.steps = 0
+        self.ctrl = np.zeros(m.nu)
+        self.xfrc = np.zeros((m.nbody, 6))
+        # effects may move the initial pose (burial depth) and allocate their state here
+        self.effects = effects_mod.build_effects(scene, self)
+        mujoco.mj_forward(m, self.data)
+        self.q0 = self.shell_quat().copy()
+        self.p0 = self.shell_pos().copy()
+        self.f0 = rotmat(self.q0)[:, 0].copy()
+        self.backend = make_backend(phys.backend, m, self.data, phys.device)
+
+    # ---- pose and read-outs (from the host mirror) ----
+    def set_pose(self, position: np.ndarray) -> None:
+        """Place the shell frame origin at ``position`` (world, m) with the scene's orientation."""
+        pose = self.scene.pose
+        q = self.free_qpos
+        self.data.qpos[q:q + 3] = position
+        self.data.qpos[q + 3:q + 7] = quat_from_heading_pitch_roll(pose.heading_deg, pose.pitch_deg, pose.roll_deg)
+
+    def shell_pos(self) -> np.ndarray:
+        return self.data.qpos[self.free_qpos:self.free_qpos + 3]
+
+    def shell_quat(self) -> np.ndarray:
+        return self.data.qpos[self.free_qpos + 3:self.free_qpos + 7]
+
+    def forward_axis(self) -> np.ndarray:
+        """Shell +x in the world frame."""
+        return rotmat(self.shell_quat())[:, 0]
+
+    def axial_speed(self) -> float:
+        """Shell origin velocity along its own forward axis, m/s (positive forward)."""
+        v = self.data.qvel[self.free_dof:self.free_dof + 3]  # free joint: world-frame linear velocity
+        return float(v @ self.forward_axis())
+
+    def rotor_speeds(self) -> np.ndarray:
+        """Drive speed of each rotor (hinge axis carries the hand), rad/s, shape (5,)."""
+        return self.data.qvel[self.rotor_dof].copy()
+
+    def rotor_torques(self) -> np.ndarray:
+        """Motor torque of each rotor, N m, shape (5,)."""
+        return self.data.actuator_force[self.actuator_ids].copy()
+
+    def displacement(self) -> float:
+        """Shell origin displacement along the initial forward axis, m."""
+        return float((self.shell_pos() - self.p0) @ self.f0)
+
+    # ---- stepping ----
+    def targets(self, t: float) -> np.ndarray:
+        """Speed targets (rad/s) of the five rotors at time ``t``."""
+        return np.array([s.rpm_at(t) * RPM for s in self.schedules])
+
+    def step(self) -> None:
+        """One MuJoCo step with every effect's hooks around it."""
+        self.ctrl[self.actuator_ids] = self.targets(self.time)
+        self.backend.set_ctrl(self.ctrl)
+        for e in self.effects:
+            e.before_step(self)
+        self.backend.step()
+        self.time += self.model.opt.timestep
+        self.steps += 1
+        for e in self.effects:
+            e.after_step(self)
+
+    def run(self, out_dir: Path, progress: bool = True) -> dict[str, Any]:
+        """Run the scene's duration, writing outputs to ``out_dir``; returns the summary."""
+        return Runner(self, out_dir, progress).run()
+
+
+class Runner:
+    """Output bookkeeping around :meth:`Simulation.step`."""
+
+    def __init__(self, sim: Simulation, out_dir: Path, progress: bool) -> None:
+        self.sim = sim
+        self.out_dir = Path(out_dir)
+        self.out_dir.mkdir(parents=True, exist_ok=True)
+        self.progress = Progress(sim.scene.duration) if progress else None
+        cols = ["t", "x", "y", "z", "qw", "qx", "qy", "qz", "heading_deg", "pitch_deg", "roll_deg",
+                "axial_speed", "displacement", "slip"]
+        for r in ROTOR_NAMES:
+            cols += [f"{r}_target_rpm", f"{r}_rpm", f"{r}_torque"]
+        for e in sim.effects:
+            cols += list(getattr(e, "columns", ()))
+        self.ts = TimeseriesWriter(self.out_dir / "timeseries.csv", cols)
+        self.roll = 0.0
+        self.last_twist = 0.0
+        self.drive_t = min(s.first_drive_time() for s in sim.schedules[:4])
+        self.drive_disp: float | None = None
+        self.omega_integral = 0.0
+        self.driven_time = 0.0
+        self.last_t = 0.0
+
+    def _row(self) -> dict[str, float]:
+        sim = self.sim
+        d = sim.backend.sync()
+        if not (np.all(np.isfinite(d.qpos)) and np.all(np.isfinite(d.qvel))):
+            bad = int(np.flatnonzero(~np.isfinite(np.concatenate([d.qpos, d.qvel])))[0])
+            raise SimulationError(f"non-finite machine state at step {sim.steps}, t = {sim.time:.6g} s (entry {bad} of qpos|qvel); "
+                                  "try a smaller physics.timestep or lower rotor speeds")
+        q = sim.shell_quat()
+        twist = twist_about_x(sim.q0, q)
+        self.roll += wrap_pi(twist - self.last_twist)
+        self.last_twist = twist
+        heading, pitch = heading_pitch(sim.forward_axis())
+        speeds = sim.rotor_speeds()
+        v_ax = sim.axial_speed()
+        screw_omega = float(np.mean(speeds[:4]))
+        row = {"t": sim.time, "x": d.qpos[sim.free_qpos], "y": d.qpos[sim.free_qpos + 1], "z": d.qpos[sim.free_qpos + 2],
+               "qw": q[0], "qx": q[1], "qy": q[2], "qz": q[3], "heading_deg": heading, "pitch_deg": pitch,
+               "roll_deg": math.degrees(self.roll), "axial_speed": v_ax, "displacement": sim.displacement(),
+               "slip": slip(sim.params.lead, screw_omega, v_ax)}
+        targets = sim.targets(sim.time)
+        torques = sim.rotor_torques()
+        for i, r in enumerate(ROTOR_NAMES):
+            row[f"{r}_target_rpm"] = targets[i] / RPM
+            row[f"{r}_rpm"] = speeds[i] / RPM
+            row[f"{r}_torque"] = torques[i]
+        for e in sim.effects:
+            e.add_columns(sim, row)
+        return row
+
+    def _summary(self, wall: float, complete: bool) -> dict[str, Any]:
+        sim = self.sim
+        sim.backend.sync()
+        disp = sim.displacement()
+        mean_speed = math.nan
+        mean_slip = math.nan
+        if self.drive_disp is not None and self.driven_time > 0:
+            mean_speed = (disp - self.drive_disp) / self.driven_time
+            v_screw = sim.params.lead * (self.omega_integral / self.driven_time) / (2.0 * math.pi)
+            mean_slip = 1.0 - mean_speed / v_screw if abs(v_screw) > 1e-12 else math.nan
+        summary: dict[str, Any] = {
+            "scene": sim.scene.name, "complete": complete, "sim_s": sim.time, "wall_s": wall, "steps": sim.steps,
+            "device": sim.scene.physics.device, "backend": sim.backend.name, "timestep_s": sim.model.opt.timestep,
+            "displacement_m": disp, "mean_speed_mps": mean_speed, "mean_slip": mean_slip,
+            "drive_start_s": self.drive_t, "n_particles": 0, "effects": effects_mod.selected(sim.scene),
+            "lead_m": sim.params.lead, "real_time_factor": sim.time / wall if wall > 0 else math.nan,
+        }
+        for e in sim.effects:
+            summary.update(e.summary())
+        return summary
+
+    def run(self) -> dict[str, Any]:
+        sim = self.sim
+        n = sim.scene.n_steps
+        every = max(1, int(round(sim.scene.output.interval / sim.model.opt.timestep)))
+        summary_every = max(every, n // 20)
+        t0 = time.perf_counter()
+        complete = False
+        try:
+            write_json_atomic(self.out_dir / "summary.json", self._summary(0.0, False))
+            first = self._row()
+            self.ts.write(first)
+            self._accumulate_drive(first)
+            for k in range(1, n + 1):
+                sim.step()
+                if k % every == 0 or k == n:
+                    row = self._row()
+                    self.ts.write(row)
+                    self._accumulate_drive(row)
+                    if self.progress:
+                        self.progress.update(sim.time, time.perf_counter() - t0)
+                if k % summary_every == 0:
+                    write_json_atomic(self.out_dir / "summary.json", self._summary(time.perf_counter() - t0, False))
+            complete = True
+        finally:
+            wall = time.perf_counter() - t0
+            self.ts.close()
+            for e in sim.effects:
+                e.close()
+            summary = self._summary(wall, complete)
+            write_json_atomic(self.out_dir / "summary.json", summary)
+            if self.progress:
+                self.progress.done()
+        return summary
+
+    def _accumulate_drive(self, row: dict[str, float]) -> None:
+        """Driven-period integrals, sampled at output rows (same on every backend): the
+        period starts at the first row at or after the screws' first non-zero target."""
+        t = row["t"]
+        if t < self.drive_t - 1e-12:
+            return
+        omega = float(np.mean([row[f"{r}_rpm"] for r in SCREWS])) * RPM
+        if self.drive_disp is None:
+            self.drive_disp = row["displacement"]
+        else:
+            self.omega_integral += omega * (t - self.last_t)
+            self.driven_time += t - self.last_t
+        self.last_t = t
+
+
+class Progress:
+    """A one-line progress bar on stderr: simulated time and real-time factor."""
+
+    def __init__(self, duration: float) -> None:
+        self.duration = duration
+        self.tty = sys.stderr.isatty()
+        self.last_pct = -1
+
+    def update(self, t: float, wall: float) -> None:
+        pct = int(100 * t / self.duration)
+        rtf = t / wall if wall > 0 else float("nan")
+        bar = "#" * (pct // 4) + "." * (25 - pct // 4)
+        line = f"t = {t:7.3f} / {self.duration:.3f} s [{bar}] {pct:3d}%  real-time factor {rtf:.3g}"
+        if self.tty:
+            sys.stderr.write("\r" + line)
+            sys.stderr.flush()
+        elif pct // 10 != self.last_pct // 10:
+            sys.stderr.write(line + "\n")
+            sys.stderr.flush()
+        self.last_pct = pct
+
+    def done(self) -> None:
+        if self.tty:
+            sys.stderr.write("\n")
+            sys.stderr.flush()

@@ -1,0 +1,48 @@
+"""An effect a scene does not list is never imported, built, allocated or stepped."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+from graindrill import effects
+from graindrill.scene import scene_from_dict
+
+PROBE = """
+import json, sys
+from graindrill.cli import main
+rc = main(sys.argv[2:])
+heavy = ("warp", "mujoco_warp", "rerun", "dm_control", "graindrill.grain", "graindrill.coupling",
+         "graindrill.recording", "graindrill.sensors", "graindrill.rft")
+loaded = sorted(m for m in sys.modules if m.split(".")[0] in heavy or m.startswith(heavy))
+json.dump({"rc": rc, "loaded": loaded}, open(sys.argv[1], "w"))
+"""
+
+
+def run_probe(tmp_path, *args: str) -> dict:
+    out = tmp_path / "probe.json"
+    r = subprocess.run([sys.executable, "-c", PROBE, str(out), *args], capture_output=True, text=True, timeout=300)
+    assert out.exists(), r.stderr
+    return json.loads(out.read_text())
+
+
+def test_rigid_scene_loads_no_effect_module(tmp_path):
+    res = run_probe(tmp_path, "run", "free_fall", "--set", "duration=0.02", "--out", str(tmp_path / "o"), "--quiet")
+    assert res["rc"] == 0
+    # no effect module, and not even warp: the C backend with no effects needs none of it
+    assert res["loaded"] == [], res["loaded"]
+
+
+def test_selected_effects_follow_the_scene():
+    s = scene_from_dict({"effects": {"grain": "dem", "conveyor": True, "recording": True}, "pose": {"depth": 0.1}})
+    assert effects.selected(s) == ["grain.dem", "conveyor", "recording"]
+    assert effects.selected(scene_from_dict({})) == []
+
+
+def test_registry_modules_are_importable_only_by_name():
+    # the registry holds strings; importing graindrill.effects imports no effect module
+    r = subprocess.run([sys.executable, "-c", "import sys, graindrill.effects, graindrill.scene; "
+                        "print([m for m in sys.modules if m.startswith(('graindrill.grain','graindrill.coupling','warp','rerun'))])"],
+                       capture_output=True, text=True, timeout=60)
+    assert r.stdout.strip() == "[]", r.stdout + r.stderr
