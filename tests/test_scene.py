@@ -120,7 +120,8 @@ def test_malformed_mjcf(tmp_path, capsys):
     assert main(["run", str(p), "--set", f"physics.model=\"{bad}\"", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "physics.model" in err and "MJCF" in err and "Traceback" not in err
-    incomplete = write(tmp_path, "<mujoco><worldbody><body name='shell'><freejoint/><geom size='0.1'/></body></worldbody></mujoco>", "inc.xml")
+    xml = "<mujoco><worldbody><body name='shell'><freejoint/><geom size='0.1'/></body></worldbody></mujoco>"
+    incomplete = write(tmp_path, xml, "inc.xml")
     assert main(["run", str(p), "--set", f"physics.model=\"{incomplete}\"", "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "screw1" in err and "physics.model" in err

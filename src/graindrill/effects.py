@@ -104,7 +104,8 @@ def check_available(scene: Scene, source: str | None = None) -> None:
         if not is_available(name):
             field, value = _FIELD[name]
             have = [n for n in REGISTRY if is_available(n)]
-            raise InputError(field, value, "an effect this version implements: " + (", ".join(have) or "none yet (rigid-only scenes)"), source)
+            allowed = "an effect this version implements: " + (", ".join(have) or "none yet (rigid-only scenes)")
+            raise InputError(field, value, allowed, source)
 
 
 def load(name: str) -> type[Effect]:

@@ -65,7 +65,6 @@ def _in_range(x: float, m: Mapping[str, Any]) -> bool:
 
 def check_value(name: str, f: dataclasses.Field, hint: Any, value: Any, source: str | None) -> Any:
     """Type- and range-check one value; return it converted to the field's type."""
-    m = f.metadata
     origin = get_origin(hint)
     args = get_args(hint)
     optional = origin is not None and type(None) in args

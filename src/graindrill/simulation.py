@@ -22,7 +22,7 @@ from graindrill.errors import SimulationError
 from graindrill.kinematics import heading_pitch, quat_from_heading_pitch_roll, rotmat, slip, twist_about_x, wrap_pi
 from graindrill.machine.mjcf import build_model
 from graindrill.machine.model_file import load_model_file
-from graindrill.machine.params import RPM, ROTOR_NAMES
+from graindrill.machine.params import ROTOR_NAMES, RPM
 from graindrill.outputs import TimeseriesWriter, write_json_atomic
 from graindrill.scene import Scene
 

@@ -39,6 +39,13 @@ class Backend(abc.ABC):
     def sync(self) -> mujoco.MjData:
         """Bring ``self.data`` up to date with the backend's state and return it."""
 
+    @abc.abstractmethod
+    def sync_kinematics(self) -> mujoco.MjData:
+        """Make the mirror's body poses (``xpos``, ``xquat``, ``xmat``, ``xipos``), ``cvel`` and
+        ``subtree_com`` consistent with the current ``qpos``/``qvel`` and return it.
+
+        (After a step MuJoCo's stored kinematics belong to the start of that step.)"""
+
     @property
     def time(self) -> float:
         """Simulated time of the last sync, s."""

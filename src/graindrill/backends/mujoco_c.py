@@ -24,3 +24,10 @@ class MujocoCBackend(Backend):
 
     def sync(self) -> mujoco.MjData:
         return self.data
+
+    def sync_kinematics(self) -> mujoco.MjData:
+        m, d = self.model, self.data
+        mujoco.mj_kinematics(m, d)
+        mujoco.mj_comPos(m, d)
+        mujoco.mj_comVel(m, d)
+        return d

@@ -68,3 +68,14 @@ class MujocoWarpBackend(Backend):
         self._wp.synchronize_device(self.device)
         self._mjw.get_data_into(self.data, self.model, self.wdata)
         return self.data
+
+    def sync_kinematics(self) -> mujoco.MjData:
+        mjw, w, d = self._mjw, self.wdata, self.data
+        with self._wp.ScopedDevice(self.device):
+            mjw.kinematics(self.wmodel, w)
+            mjw.com_pos(self.wmodel, w)
+            mjw.com_vel(self.wmodel, w)
+        for name in ("qpos", "qvel", "xpos", "xquat", "xmat", "xipos", "cvel", "subtree_com"):
+            arr = getattr(w, name).numpy()[0]
+            getattr(d, name)[:] = arr.reshape(getattr(d, name).shape)
+        return d

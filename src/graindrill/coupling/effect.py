@@ -1,0 +1,235 @@
+"""The ``dem`` grain effect: a settled soybean bed around the machine, two-way coupled.
+
+Per MuJoCo step of length ``h``: the bodies' poses and velocities are copied to the
+device, the DEM takes ``substeps`` steps of ``h / substeps`` with the bodies carried
+through them (:mod:`graindrill.coupling.machine_contact`), and the mean grain wrench on
+each body over the step goes into MuJoCo's ``xfrc_applied`` for that same step. On CUDA
+the substeps of one MuJoCo step replay as one captured graph.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import sys
+import time
+from typing import TYPE_CHECKING, Any
+
+import mujoco
+import numpy as np
+
+from graindrill.effects import Effect
+from graindrill.errors import InputError
+from graindrill.fields import build, param
+from graindrill.machine import geometry
+from graindrill.machine.params import ROTOR_NAMES
+
+if TYPE_CHECKING:
+    from graindrill.scene import Scene
+    from graindrill.simulation import Simulation
+
+
+@dataclasses.dataclass(frozen=True)
+class GrainConfig:
+    """The scene's ``[grain]`` table for the ``dem`` effect (SI units)."""
+
+    diameter: float = param(0.006, unit="m", lo=1e-3, hi=0.1, doc="mean grain diameter (spec: 6 mm soybeans)")
+    spread: float = param(0.1, lo=0.0, hi=0.5, hi_open=True, doc="diameters uniform in d (1 +- spread)")
+    bin: str = param("cylinder", choices=("box", "cylinder"), doc="bin shape, floor at z = 0, centred on the z axis")
+    size: tuple[float, float] = param((0.6, 0.6), unit="m", lo=0.01, hi=100.0, doc="box x, y sides; cylinder (diameter, unused)")
+    height: float = param(1.0, unit="m", lo=0.01, hi=100.0, doc="fill height of the bed")
+    seed: int | None = param(None, lo=0, doc="bed seed (None: the scene's seed)")
+    shear_modulus_scale: float = param(1.0, lo=1e-5, hi=1.0, doc="grain shear modulus as a fraction of the spec's 3.04e8 Pa")
+    dt: float | None = param(None, unit="s", lo=0.0, lo_open=True, doc="DEM step; None: dt_safety x Rayleigh time (rounded to divide h)")
+    dt_safety: float = param(0.2, lo=0.01, hi=0.5, doc="default DEM step as a fraction of the Rayleigh time")
+    precision: str = param("float32", choices=("float32", "float64"), doc="DEM precision")
+    max_neighbors: int = param(20, lo=4, hi=32, doc="neighbour slots per particle")
+    machine_slots: int = param(4, lo=1, hi=16, doc="grain-machine tangential history slots per particle")
+    ke_threshold: float = param(1e-10, unit="J", lo=0.0, lo_open=True, doc="bed settled below this mean KE per particle")
+    mesh_segments: int = param(48, lo=12, hi=512, doc="mesh segments per turn/circle of the machine's contact meshes")
+
+
+def surface_height(z: np.ndarray, radius: np.ndarray) -> float:
+    """Free-surface height of a settled bed: 99th percentile of particle tops, m."""
+    return float(np.percentile(z + radius, 99.0)) if len(z) else 0.0
+
+
+class DemGrainEffect(Effect):
+    """Hertz-Mindlin DEM grain bed coupled to the machine (scene ``effects.grain = "dem"``)."""
+
+    name = "grain.dem"
+
+    def __init__(self, scene: Scene, sim: Simulation) -> None:
+        super().__init__(scene, sim)
+        from graindrill.coupling.machine_contact import MachineContact
+        from graindrill.grain.bed import BedParams, load_or_make_bed
+        from graindrill.grain.solver import DemSolver
+        from graindrill.grain.state import GrainState, scalar_type
+        from graindrill.warp_setup import init_warp
+
+        wp = init_warp(scene.physics.device)
+        self.wp = wp
+        cfg = build(GrainConfig, scene.grain, "grain.", None)
+        self.cfg = cfg
+        device = scene.physics.device
+        bed_params = BedParams(bin=cfg.bin, size=cfg.size, diameter=cfg.diameter, spread=cfg.spread, height=cfg.height,
+                               seed=scene.seed if cfg.seed is None else cfg.seed,
+                               shear_modulus=None if cfg.shear_modulus_scale == 1.0 else 3.04e8 * cfg.shear_modulus_scale,
+                               dt_safety=cfg.dt_safety, precision=cfg.precision, ke_threshold=cfg.ke_threshold)
+        t0 = time.perf_counter()
+        bed = load_or_make_bed(bed_params, device=device, progress=lambda s: print(s, file=sys.stderr))
+        self.bed_seconds = time.perf_counter() - t0
+        self.bed_info = dict(bed.info)
+        m = sim.model
+        solids = geometry.solids(scene.machine, geometry.MeshResolution(segments=cfg.mesh_segments,
+                                                                         blade_segments_per_turn=cfg.mesh_segments))
+        self.surface = surface_height(bed.x[:, 2], bed.radius)
+        self._place_machine(sim, solids, bed)
+        keep = self._outside_machine(sim, solids, bed.x, bed.radius)
+        self.removed = int((~keep).sum())
+        x, r = bed.x[keep], bed.radius[keep]
+        old_to_new = np.full(len(keep), -1, dtype=np.int64)
+        old_to_new[np.flatnonzero(keep)] = np.arange(int(keep.sum()))
+        self.n = len(x)
+        table = bed_params.table()
+        self.state = GrainState.from_numpy(x, r, density=table.materials[0].density, v=bed.v[keep], w=bed.w[keep],
+                                           material=bed.material[keep], precision=cfg.precision, device=device)
+        self.state_b = self.state.twin()
+        scalar = scalar_type(cfg.precision)
+        steel = table.index("steel")
+        parts = []
+        for body in ("shell", *ROTOR_NAMES):
+            bid = sim.body_ids[body]
+            for part in solids[body].parts:
+                parts.append({"vertices": part.vertices, "faces": part.faces, "body": bid, "material": steel})
+        self.contact = MachineContact(parts, m.nbody, bed.material, self.n, scalar, device, slots=cfg.machine_slots)
+        h = m.opt.timestep
+        probe = DemSolver(DemSolver.Config(precision=cfg.precision, device=device, dt=cfg.dt, dt_safety=cfg.dt_safety,
+                                           max_neighbors=cfg.max_neighbors, gravity=tuple(scene.physics.gravity)),
+                          table, bed_params.make_bin(), self.state, providers=[self.contact])
+        dt_target = probe.dt
+        # an even number of substeps: the result always lands in self.state (a -> b -> a)
+        self.substeps = 2 * max(1, int(math.ceil(h / (2.0 * dt_target) - 1e-9)))
+        self.dt = h / self.substeps
+        self.solver = probe if abs(self.dt - probe.dt) < 1e-15 else DemSolver(
+            dataclasses.replace(probe.config, dt=self.dt), table, bed_params.make_bin(), self.state, providers=[self.contact])
+        hist = _remap_history(bed.history, old_to_new)
+        self.solver.import_history(self.state, hist)
+        self.solver.request_rebuild()
+        self.contact.weight = 1.0 / self.substeps
+        self.com_local = m.body_ipos.copy()
+        self.root = m.body_rootid.copy()
+        self._graph = None
+        self._warm = False
+        self.grain_seconds = 0.0
+        self.contacts = 0
+        self.wrench = np.zeros((m.nbody, 6))
+        self.columns = ("grain_force_axial", "grain_contacts", *[f"{r}_grain_torque" for r in ROTOR_NAMES])
+
+    # ---- set-up ----
+    def _place_machine(self, sim: Simulation, solids: Any, bed: Any) -> None:
+        """Put the machine's highest point ``pose.depth`` below the free surface (if set)."""
+        pose = self.scene.pose
+        if pose.depth is None:
+            return
+        pos = np.array(pose.position, dtype=float)
+        pos[2] = 0.0
+        sim.set_pose(pos)
+        mujoco.mj_kinematics(sim.model, sim.data)
+        top, bottom = -np.inf, np.inf
+        for body, solid in solids.items():
+            bid = sim.body_ids[body]
+            R = sim.data.xmat[bid].reshape(3, 3)
+            for part in solid.parts:
+                zs = (part.vertices @ R.T)[:, 2] + sim.data.xpos[bid][2]
+                top, bottom = max(top, zs.max()), min(bottom, zs.min())
+        pos[2] = self.surface - pose.depth - top
+        if bottom + pos[2] < 2.0 * self.cfg.diameter:
+            raise InputError("grain.height", self.cfg.height,
+                             f">= {self.cfg.height + 2 * self.cfg.diameter - (bottom + pos[2]):.3f} m so the machine buried "
+                             f"{pose.depth:g} m deep clears the floor")
+        sim.set_pose(pos)
+
+    def _outside_machine(self, sim: Simulation, solids: Any, x: np.ndarray, radius: np.ndarray) -> np.ndarray:
+        """Mask of particles that do not overlap any machine part at the initial pose."""
+        mujoco.mj_kinematics(sim.model, sim.data)
+        keep = np.ones(len(x), dtype=bool)
+        for body, solid in solids.items():
+            bid = sim.body_ids[body]
+            R = sim.data.xmat[bid].reshape(3, 3)
+            local = (x - sim.data.xpos[bid]) @ R
+            lo, hi = solid.bbox
+            near = np.all((local > lo - radius[:, None]) & (local < hi + radius[:, None]), axis=1)
+            idx = np.flatnonzero(near & keep)
+            if len(idx):
+                sd, _ = solid.signed_distance(local[idx])
+                keep[idx[sd < radius[idx]]] = False
+        return keep
+
+    # ---- stepping ----
+    def _upload_bodies(self, sim: Simulation) -> None:
+        d = sim.backend.sync_kinematics()
+        cvel = d.cvel  # (nbody, 6): angular, linear at the root subtree's centre of mass
+        w = cvel[:, :3]
+        v_c = cvel[:, 3:]
+        arm = d.xpos - d.subtree_com[self.root]
+        v = v_c + np.cross(w, arm)
+        self.contact.poses.set_numpy(d.xpos, d.xquat, v, w, self.com_local)
+
+    def _substeps(self) -> None:
+        a, b = self.state, self.state_b
+        for k in range(self.substeps):
+            self.contact.tau = k * self.dt
+            src, dst = (a, b) if k % 2 == 0 else (b, a)
+            self.solver.step(src, dst, self.dt)
+
+    def before_step(self, sim: Simulation) -> None:
+        t0 = time.perf_counter()
+        self._upload_bodies(sim)
+        wp = self.wp
+        if self.solver.device.is_cuda and self._warm:
+            if self._graph is None:  # kernels are loaded: capture this step's substeps once
+                with wp.ScopedCapture(device=self.solver.device) as cap:
+                    self._substeps()
+                self._graph = cap.graph
+            wp.capture_launch(self._graph)
+        else:
+            self._substeps()
+            self._warm = True
+        self.wrench = self.contact.take_wrench()
+        sim.xfrc[:] = self.wrench
+        sim.backend.set_xfrc_applied(sim.xfrc)
+        self.grain_seconds += time.perf_counter() - t0
+
+    def after_step(self, sim: Simulation) -> None:
+        pass
+
+    def add_columns(self, sim: Simulation, row: dict[str, float]) -> None:
+        self.contacts = self.contact.check_flags(f"t = {sim.time:.4f} s")
+        self.solver.check()
+        f_axis = sim.f0
+        row["grain_force_axial"] = float(self.wrench[1:, :3].sum(axis=0) @ f_axis)
+        row["grain_contacts"] = float(self.contacts)
+        d = sim.data
+        for r in ROTOR_NAMES:
+            bid = sim.body_ids[r]
+            jid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge")
+            axis = d.xmat[bid].reshape(3, 3) @ sim.model.jnt_axis[jid]
+            row[f"{r}_grain_torque"] = float(self.wrench[bid, 3:] @ axis)
+
+    def summary(self) -> dict[str, Any]:
+        return {"n_particles": self.n, "grain_dt_s": self.dt, "grain_substeps": self.substeps, "grain_seconds": self.grain_seconds,
+                "bed_seconds": self.bed_seconds, "bed": {k: v for k, v in self.bed_info.items() if isinstance(v, (int, float, str, bool))},
+                "particles_removed_at_machine": self.removed, "bed_surface_m": self.surface}
+
+
+def _remap_history(history: dict[str, np.ndarray], old_to_new: np.ndarray) -> dict[str, np.ndarray]:
+    """Bed contact history with removed particles dropped and ids renumbered."""
+    pairs = history["pairs"]
+    keep = (old_to_new[pairs[:, 0]] >= 0) & (old_to_new[pairs[:, 1]] >= 0) if len(pairs) else np.zeros(0, bool)
+    walls = history["walls"]
+    wkeep = old_to_new[walls[:, 0]] >= 0 if len(walls) else np.zeros(0, bool)
+    return {"pairs": old_to_new[pairs[keep]] if len(pairs) else pairs,
+            "pair_spring": history["pair_spring"][keep] if len(pairs) else history["pair_spring"],
+            "walls": np.stack([old_to_new[walls[wkeep, 0]], walls[wkeep, 1]], axis=1) if len(walls) else walls,
+            "wall_spring": history["wall_spring"][wkeep] if len(walls) else history["wall_spring"]}

@@ -1,0 +1,327 @@
+"""Grain contact with the machine's moving solids, and the reaction wrench on each body.
+
+A :class:`MachineContact` is a :class:`~graindrill.grain.solver.ContactProvider`. Each
+part of each body (screw drums, noses, blades, shell tube, conveyor core and blades) is a
+watertight body-frame triangle mesh from :mod:`graindrill.machine.geometry` (the one
+source of geometry), held as a ``wp.Mesh``. Per DEM substep, one kernel per particle:
+
+1. carries every body's pose from the start of the MuJoCo step through the substep:
+   ``X(tau) = X0 + v tau``, ``q(tau) = exp(w tau) q0`` (``v`` the body origin's velocity,
+   ``w`` its angular velocity, both world frame);
+2. transforms the particle into each body frame, rejects by the part's bounding box, and
+   queries the part's mesh (signed, angle-weighted pseudo-normal) for the closest point;
+3. applies the shared Hertz-Mindlin law (:func:`graindrill.grain.contact.hertz_mindlin`)
+   with the grain-steel (or grain-conveyor) pair, R* = R_i, m* = m_i (the body is rigid
+   and much heavier), the body's contact-point velocity ``v + w x (c - X)``, and a
+   tangential spring kept in one of ``slots`` per-particle history slots keyed by part;
+4. adds the reaction ``-F`` and its moment about the body's centre of mass (``xipos`` at
+   ``tau``) into per-body accumulators, weighted by ``dt_sub / h`` so that after the
+   substeps of one MuJoCo step they hold the step's mean wrench (impulse-exact).
+
+The constant rolling-resistance couple acts on the particle only (it is dissipative and
+applied implicitly by the integrator); its reaction on the body is not transferred.
+"""
+
+
+
+import functools
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+import warp as wp
+
+from graindrill.errors import SimulationError
+from graindrill.grain import contact
+from graindrill.grain.materials import PAIR_WIDTH
+
+FLAG_SLOT_OVERFLOW = 0
+FLAG_DEEP = 1
+FLAG_CONTACTS = 2
+N_FLAGS = 3
+
+
+@wp.func
+def to_precision(q: wp.vec3f, like: Any):
+    """``q`` as a vector of ``like``'s scalar type."""
+    return type(like)(type(like[0])(q[0]), type(like[0])(q[1]), type(like[0])(q[2]))
+
+
+@wp.func
+def closest_on_face(mesh: wp.uint64, face: int, u: wp.float32, v: wp.float32, p: Any):
+    """Closest point to ``p`` on a face found by the float32 mesh query, recomputed in
+    ``p``'s precision: exact plane projection when it lies inside the face, the query's
+    barycentric point on an edge or vertex."""
+    m = wp.mesh_get(mesh)
+    a = to_precision(m.points[m.indices[face * 3 + 0]], p)
+    b = to_precision(m.points[m.indices[face * 3 + 1]], p)
+    c = to_precision(m.points[m.indices[face * 3 + 2]], p)
+    w = wp.float32(1.0) - u - v
+    eps = wp.float32(1.0e-4)
+    if u > eps and v > eps and w > eps:
+        nf = wp.normalize(wp.cross(b - a, c - a))
+        return p - nf * wp.dot(p - a, nf)
+    return a * type(p[0])(u) + b * type(p[0])(v) + c * type(p[0])(w)
+
+
+@functools.cache
+def kernels(scalar: Any) -> SimpleNamespace:
+    """The coupling kernels for one scalar type (float32 or float64)."""
+    vec3 = wp.types.vector(3, scalar)
+    quat = wp.types.quaternion(dtype=scalar)
+    pvec = wp.types.vector(PAIR_WIDTH, scalar)
+
+    @wp.kernel(module="unique")
+    def machine_contact(
+        x_in: wp.array(dtype=vec3),
+        v_in: wp.array(dtype=vec3),
+        w_in: wp.array(dtype=vec3),
+        radius_in: wp.array(dtype=scalar),
+        mass_in: wp.array(dtype=scalar),
+        material_in: wp.array(dtype=wp.int32),
+        pairs_in: wp.array(dtype=pvec),
+        n_mat: int,
+        part_mesh_in: wp.array(dtype=wp.uint64),
+        part_body_in: wp.array(dtype=wp.int32),
+        part_mat_in: wp.array(dtype=wp.int32),
+        part_lo_in: wp.array(dtype=wp.vec3f),
+        part_hi_in: wp.array(dtype=wp.vec3f),
+        n_parts: int,
+        body_x0_in: wp.array(dtype=vec3),
+        body_q0_in: wp.array(dtype=quat),
+        body_v_in: wp.array(dtype=vec3),
+        body_w_in: wp.array(dtype=vec3),
+        body_com_in: wp.array(dtype=vec3),
+        tau: scalar,
+        dt: scalar,
+        weight: scalar,
+        clamp: int,
+        n_slots: int,
+        slot_part: wp.array2d(dtype=wp.int32),
+        slot_spring: wp.array2d(dtype=vec3),
+        force_ext_out: wp.array(dtype=vec3),
+        torque_ext_out: wp.array(dtype=vec3),
+        roll_ext_out: wp.array(dtype=scalar),
+        body_force_out: wp.array(dtype=vec3),
+        body_torque_out: wp.array(dtype=vec3),
+        flags_out: wp.array(dtype=wp.int32),
+    ):
+        i = wp.tid()
+        zero = scalar(0.0)
+        xi = x_in[i]
+        r = radius_in[i]
+        rf = wp.float32(r)
+        f_acc = vec3(zero, zero, zero)
+        t_acc = vec3(zero, zero, zero)
+        roll = zero
+        touched = 0
+        for p in range(n_parts):
+            b = part_body_in[p]
+            wb = body_w_in[b]
+            ang = wp.length(wb) * tau
+            q = body_q0_in[b]
+            if ang > zero:
+                q = wp.mul(wp.quat_from_axis_angle(wp.normalize(wb), ang), q)
+            X = body_x0_in[b] + body_v_in[b] * tau
+            local = wp.quat_rotate_inv(q, xi - X)
+            lf = wp.vec3f(wp.float32(local[0]), wp.float32(local[1]), wp.float32(local[2]))
+            lo = part_lo_in[p]
+            hi = part_hi_in[p]
+            if lf[0] < lo[0] - rf or lf[1] < lo[1] - rf or lf[2] < lo[2] - rf:
+                continue
+            if lf[0] > hi[0] + rf or lf[1] > hi[1] + rf or lf[2] > hi[2] + rf:
+                continue
+            mesh = part_mesh_in[p]
+            res = wp.mesh_query_point_sign_normal(mesh, lf, wp.float32(2.0) * rf)
+            if not res.result:
+                continue
+            cp = closest_on_face(mesh, res.face, res.u, res.v, local)
+            diff = cp - local
+            d = wp.length(diff)
+            inside = res.sign < wp.float32(0.0)
+            if (not inside) and d >= r:
+                continue
+            n_local = vec3(zero, zero, zero)
+            if d > scalar(1.0e-12):
+                n_local = diff / d
+            else:
+                fn_f = wp.mesh_eval_face_normal(mesh, res.face)
+                n_local = -vec3(scalar(fn_f[0]), scalar(fn_f[1]), scalar(fn_f[2]))
+            delta = r - d
+            if inside:
+                n_local = -n_local
+                delta = r + d
+                if d > r:
+                    wp.atomic_add(flags_out, FLAG_DEEP, 1)
+            n = wp.quat_rotate(q, n_local)
+            c = X + wp.quat_rotate(q, cp)
+            arm = c - xi
+            v_rel = v_in[i] + wp.cross(w_in[i], arm) - (body_v_in[b] + wp.cross(wb, c - X))
+            # tangential history slot of this part
+            slot = -1
+            free = -1
+            for s in range(n_slots):
+                sp = slot_part[i, s]
+                if sp == p:
+                    slot = s
+                if sp < 0 and free < 0:
+                    free = s
+            spring = vec3(zero, zero, zero)
+            if slot >= 0:
+                spring = slot_spring[i, slot]
+            elif free >= 0:
+                slot = free
+                slot_part[i, slot] = p
+            else:
+                wp.atomic_add(flags_out, FLAG_SLOT_OVERFLOW, 1)
+            pp = pairs_in[material_in[i] * n_mat + part_mat_in[p]]
+            f, spring_new, fn = contact.hertz_mindlin(n, delta, v_rel, spring, dt, pp[0], pp[1], r, mass_in[i], pp[2], pp[3], clamp)
+            if slot >= 0:
+                slot_spring[i, slot] = spring_new
+            f_acc = f_acc + f
+            t_acc = t_acc + wp.cross(arm, f)
+            roll = roll + contact.rolling_magnitude(pp[4], fn, wp.length(arm))
+            com = X + wp.quat_rotate(q, body_com_in[b])
+            wp.atomic_add(body_force_out, b, -f * weight)
+            wp.atomic_add(body_torque_out, b, wp.cross(c - com, -f) * weight)
+            wp.atomic_add(flags_out, FLAG_CONTACTS, 1)
+            touched = touched | (1 << p)
+        # forget parts no longer touched
+        for s in range(n_slots):
+            sp = slot_part[i, s]
+            if sp >= 0:
+                if (touched & (1 << sp)) == 0:
+                    slot_part[i, s] = -1
+                    slot_spring[i, s] = vec3(zero, zero, zero)
+        force_ext_out[i] = force_ext_out[i] + f_acc
+        torque_ext_out[i] = torque_ext_out[i] + t_acc
+        roll_ext_out[i] = roll_ext_out[i] + roll
+
+    @wp.kernel(module="unique")
+    def permute_slots(
+        new_to_old: wp.array(dtype=wp.int32),
+        n_slots: int,
+        part_in: wp.array2d(dtype=wp.int32),
+        spring_in: wp.array2d(dtype=vec3),
+        part_out: wp.array2d(dtype=wp.int32),
+        spring_out: wp.array2d(dtype=vec3),
+    ):
+        k = wp.tid()
+        o = new_to_old[k]
+        for s in range(n_slots):
+            part_out[k, s] = part_in[o, s]
+            spring_out[k, s] = spring_in[o, s]
+
+    return SimpleNamespace(machine_contact=machine_contact, permute_slots=permute_slots, vec3=vec3, quat=quat)
+
+
+class BodyPoses:
+    """Device arrays of the machine bodies' state at the start of a MuJoCo step.
+
+    Shapes (nbody,): ``x0`` body-frame origin (world, m), ``q0`` orientation (warp quat,
+    x,y,z,w), ``v`` origin velocity (world, m/s), ``w`` angular velocity (world, rad/s),
+    ``com`` centre of mass in the body frame (m). Index = MuJoCo body id.
+    """
+
+    def __init__(self, nbody: int, scalar: Any, device: Any) -> None:
+        k = kernels(scalar)
+        z = dict(device=device)
+        self.nbody = nbody
+        self.x0 = wp.zeros(nbody, dtype=k.vec3, **z)
+        self.q0 = wp.zeros(nbody, dtype=k.quat, **z)
+        self.v = wp.zeros(nbody, dtype=k.vec3, **z)
+        self.w = wp.zeros(nbody, dtype=k.vec3, **z)
+        self.com = wp.zeros(nbody, dtype=k.vec3, **z)
+        self._np = np.float32 if scalar == wp.float32 else np.float64
+
+    def set_numpy(self, x0: np.ndarray, q0_wxyz: np.ndarray, v: np.ndarray, w: np.ndarray, com: "np.ndarray | None" = None) -> None:
+        """Set from host arrays; ``q0_wxyz`` in MuJoCo's w,x,y,z order (reordered here)."""
+        f = self._np
+        self.x0.assign(np.asarray(x0, dtype=f))
+        self.q0.assign(np.asarray(q0_wxyz, dtype=f)[:, [1, 2, 3, 0]])
+        self.v.assign(np.asarray(v, dtype=f))
+        self.w.assign(np.asarray(w, dtype=f))
+        if com is not None:
+            self.com.assign(np.asarray(com, dtype=f))
+
+
+class MachineContact:
+    """Contact provider: grain against the machine's part meshes; per-body wrench sums."""
+
+    def __init__(self, parts: "list[dict[str, Any]]", nbody: int, material_ids: np.ndarray, n_particles: int,
+                 scalar: Any, device: Any, slots: int = 4, clamp: bool = False) -> None:
+        """``parts``: dicts with ``vertices`` (V,3) and ``faces`` (F,3) in the body frame, ``body``
+        (MuJoCo body id) and ``material`` (material-table id). ``slots``: history slots per particle."""
+        if len(parts) > 31:
+            raise ValueError("at most 31 machine parts")
+        self.k = kernels(scalar)
+        self.scalar, self.device = scalar, device
+        z = dict(device=device)
+        self.meshes = []
+        lo, hi = [], []
+        for part in parts:
+            v = np.asarray(part["vertices"], dtype=np.float32)
+            self.meshes.append(wp.Mesh(points=wp.array(v, dtype=wp.vec3f, **z),
+                                       indices=wp.array(np.asarray(part["faces"], dtype=np.int32).ravel(), dtype=wp.int32, **z)))
+            lo.append(v.min(axis=0))
+            hi.append(v.max(axis=0))
+        self.n_parts = len(parts)
+        self.part_body_np = np.array([p["body"] for p in parts], dtype=np.int32)
+        self.part_mesh = wp.array(np.array([m.id for m in self.meshes], dtype=np.uint64), dtype=wp.uint64, **z)
+        self.part_body = wp.array(self.part_body_np, dtype=wp.int32, **z)
+        self.part_mat = wp.array(np.array([p["material"] for p in parts], dtype=np.int32), dtype=wp.int32, **z)
+        self.part_lo = wp.array(np.array(lo), dtype=wp.vec3f, **z)
+        self.part_hi = wp.array(np.array(hi), dtype=wp.vec3f, **z)
+        self.poses = BodyPoses(nbody, scalar, device)
+        self.n_slots = slots
+        n = max(n_particles, 1)
+        self.slot_part = wp.full((n, slots), -1, dtype=wp.int32, **z)
+        self.slot_spring = wp.zeros((n, slots), dtype=self.k.vec3, **z)
+        self._scr_part = wp.full((n, slots), -1, dtype=wp.int32, **z)
+        self._scr_spring = wp.zeros((n, slots), dtype=self.k.vec3, **z)
+        self.body_force = wp.zeros(nbody, dtype=self.k.vec3, **z)
+        self.body_torque = wp.zeros(nbody, dtype=self.k.vec3, **z)
+        self.flags = wp.zeros(N_FLAGS, dtype=wp.int32, **z)
+        self.clamp = int(clamp)
+        self.tau = 0.0       # time since the start of the MuJoCo step, s (set per substep)
+        self.weight = 1.0    # dt_sub / h
+        self._mat_ids = material_ids
+
+    def apply(self, solver: Any, state: Any, dt: float) -> None:
+        """Accumulate grain-machine forces into the state's external force arrays."""
+        if state.n == 0:
+            return
+        wp.launch(self.k.machine_contact, dim=state.n, device=self.device, inputs=[
+            state.x, state.v, state.w, state.radius, state.mass, state.material, solver.pairs, solver.table.n,
+            self.part_mesh, self.part_body, self.part_mat, self.part_lo, self.part_hi, self.n_parts,
+            self.poses.x0, self.poses.q0, self.poses.v, self.poses.w, self.poses.com,
+            self.scalar(self.tau), self.scalar(dt), self.scalar(self.weight), self.clamp, self.n_slots,
+            self.slot_part, self.slot_spring,
+            state.force_ext, state.torque_ext, state.roll_ext, self.body_force, self.body_torque, self.flags])
+
+    def reorder(self, solver: Any, new_to_old: wp.array, old_to_new: wp.array) -> None:
+        """Permute the history slots with the particles."""
+        wp.launch(self.k.permute_slots, dim=solver.n, device=self.device,
+                  inputs=[new_to_old, self.n_slots, self.slot_part, self.slot_spring, self._scr_part, self._scr_spring])
+        wp.copy(self.slot_part, self._scr_part)
+        wp.copy(self.slot_spring, self._scr_spring)
+
+    def take_wrench(self) -> np.ndarray:
+        """The accumulated wrench per body, (nbody, 6) force then torque (world, N and N m),
+        and reset the accumulators."""
+        out = np.concatenate([self.body_force.numpy(), self.body_torque.numpy()], axis=1).astype(np.float64)
+        self.body_force.zero_()
+        self.body_torque.zero_()
+        return out
+
+    def check_flags(self, where: str) -> int:
+        """Raise on slot overflow or deep penetration; return and reset the contact count."""
+        f = self.flags.numpy().copy()  # a CPU array's numpy() is a view
+        self.flags.zero_()
+        if f[FLAG_SLOT_OVERFLOW] > 0:
+            raise SimulationError(f"{where}: {f[FLAG_SLOT_OVERFLOW]} grain-machine contacts found no free history slot; "
+                                  "raise grain.machine_slots")
+        if f[FLAG_DEEP] > 0:
+            raise SimulationError(f"{where}: {f[FLAG_DEEP]} particle centres inside a machine part deeper than a radius "
+                                  "(tunnelling); use a smaller grain.dt or physics.timestep, or lower rotor speeds")
+        return int(f[FLAG_CONTACTS])

@@ -1,0 +1,366 @@
+"""Grain beds: pour (rain) spheres into a bin, settle them, cache the result.
+
+:func:`load_or_make_bed` returns the settled bed for a :class:`BedParams`, from
+``cache_dir()/beds/<key>.npz`` when present (key: a hash of the parameters and
+``BED_CODE_VERSION``), else by pouring and settling (then saving). A bed stores positions,
+velocities, spins, radii, materials (all by permanent id) and the tangential springs of its
+contacts, so a scene that loads it starts from the settled state, history included.
+
+Pouring: the particles start on a jittered loose lattice (spacing 1.2 x the largest
+diameter, alternate layers offset) filling the bin cross-section and stacked upward, all
+falling at ``rain_speed``: lower layers land first, so the bed is built by raining. Settling
+runs until the mean kinetic energy per particle (translation + rotation) stays below
+``ke_threshold`` for ``SETTLE_CHECKS`` consecutive checks 0.01 s apart, after the top layer
+has had time to land, or fails after ``max_time``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import hashlib
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from graindrill.errors import InputError, SimulationError
+from graindrill.fields import build, param, validate
+from graindrill.grain.materials import SOYBEAN, SOYBEAN_SOYBEAN, SOYBEAN_STEEL, STEEL, MaterialTable
+from graindrill.grain.solver import DemSolver
+from graindrill.grain.state import GrainState
+from graindrill.grain.walls import Bin, BoxBin, CylinderBin
+from graindrill.paths import cache_dir
+
+#: bump when pouring or settling changes, so old cache entries are not reused
+BED_CODE_VERSION = 2
+#: the mean KE must stay below the threshold for this many consecutive 0.01 s checks
+SETTLE_CHECKS = 5
+LATTICE_FACTOR = 1.2
+
+
+@dataclasses.dataclass(frozen=True)
+class BedParams:
+    """A poured soybean bed (spec section 3 materials; grain-steel walls)."""
+
+    bin: str = param("box", choices=("box", "cylinder"), doc="bin shape (floor at z = 0, centred on the z axis)")
+    size: tuple[float, float] = param((0.1, 0.1), unit="m", lo=0.005, hi=100.0, doc="box floor x, y sides; cylinder: (diameter, unused)")
+    diameter: float = param(0.006, unit="m", lo=1e-4, hi=0.1, doc="mean particle diameter")
+    spread: float = param(0.1, lo=0.0, hi=0.5, hi_open=True, doc="diameters uniform in d (1 +- spread)")
+    height: float | None = param(0.05, unit="m", lo=0.0, hi=100.0, lo_open=True, doc="fill height (sets the count at 0.6 packing)")
+    count: int | None = param(None, lo=1, hi=100_000_000, doc="particle count (overrides height)")
+    seed: int = param(0, lo=0, doc="random seed")
+    shear_modulus: float | None = param(None, unit="Pa", lo=1e3, hi=1e12, doc="grain shear modulus (None: the spec's 3.04e8)")
+    ke_threshold: float = param(1e-10, unit="J", lo=0.0, lo_open=True, doc="settled when the mean KE per particle is below this")
+    rain_speed: float = param(0.5, unit="m/s", lo=0.0, hi=20.0, doc="initial downward speed of the poured particles")
+    max_time: float = param(5.0, unit="s", lo=0.0, lo_open=True, doc="give up settling after this simulated time")
+    dt_safety: float = param(0.2, lo=0.01, hi=0.5, doc="time step as a fraction of the Rayleigh time")
+    precision: str = param("float32", choices=("float32", "float64"), doc="solver precision")
+
+    def check(self, prefix: str = "", source: str | None = None) -> None:
+        if self.height is None and self.count is None:
+            raise InputError(prefix + "height", None, "a fill height or a particle count", source)
+
+    def make_bin(self) -> Bin:
+        w, d = self.size
+        h = max(self.height or 0.0, 0.05) * 2.0
+        if self.bin == "cylinder":
+            return CylinderBin(center=(0.0, 0.0), radius=0.5 * w, floor_z=0.0, height=h)
+        return BoxBin(lo=(-0.5 * w, -0.5 * d), hi=(0.5 * w, 0.5 * d), floor_z=0.0, height=h)
+
+    def table(self) -> MaterialTable:
+        grain = SOYBEAN if self.shear_modulus is None else dataclasses.replace(SOYBEAN, shear_modulus=self.shear_modulus)
+        return MaterialTable((grain, STEEL), {("soybean", "soybean"): SOYBEAN_SOYBEAN, ("soybean", "steel"): SOYBEAN_STEEL})
+
+    def n_particles(self) -> int:
+        if self.count is not None:
+            return self.count
+        v_mean = math.pi / 6.0 * self.diameter**3 * (1.0 + self.spread**2)  # E[d^3] for a uniform spread
+        return max(1, int(round(0.6 * self.make_bin().floor_area() * float(self.height) / v_mean)))
+
+    def key(self) -> str:
+        blob = json.dumps({"params": dataclasses.asdict(self), "version": BED_CODE_VERSION}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:20]
+
+
+@dataclasses.dataclass
+class Bed:
+    """A settled bed: arrays in permanent-id order, SI units, plus its contact history."""
+
+    params: BedParams
+    x: np.ndarray
+    v: np.ndarray
+    w: np.ndarray
+    radius: np.ndarray
+    material: np.ndarray
+    history: dict[str, np.ndarray]
+    info: dict
+
+    def state(self, precision: str | None = None, device: str = "cpu") -> GrainState:
+        dens = self.params.table().materials[0].density
+        return GrainState.from_numpy(
+            self.x,
+            self.radius,
+            density=dens,
+            v=self.v,
+            w=self.w,
+            material=self.material,
+            precision=precision or self.params.precision,
+            device=device,
+        )
+
+    def solver(self, state: GrainState, config: DemSolver.Config | None = None) -> DemSolver:
+        """A solver for this bed's bin and materials with its contact history loaded."""
+        p = self.params
+        cfg = config or DemSolver.Config(precision=state.precision, device=str(state.device), dt_safety=p.dt_safety)
+        sol = DemSolver(cfg, p.table(), p.make_bin(), state)
+        sol.import_history(state, self.history)
+        return sol
+
+
+def pour_positions(params: BedParams, radius: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Jittered loose lattice over the bin cross-section, stacked upward, one site per particle."""
+    b = params.make_bin()
+    a = LATTICE_FACTOR * 2.0 * float(radius.max())
+    lo, hi = b.bounds()
+    n = len(radius)
+    sites: list[np.ndarray] = []
+    layer = 0
+    while sum(len(s) for s in sites) < n:
+        off = 0.5 * a * (layer % 2)
+        gx = np.arange(lo[0] + 0.5 * a + off, hi[0] - 0.5 * a + 1e-12, a)
+        gy = np.arange(lo[1] + 0.5 * a + off, hi[1] - 0.5 * a + 1e-12, a)
+        xy = np.stack(np.meshgrid(gx, gy, indexing="ij"), axis=-1).reshape(-1, 2)
+        xy = xy[b.inside(xy, 0.5 * a)]
+        if len(xy) == 0:
+            raise InputError("bed.size", params.size, f"a bin wider than {LATTICE_FACTOR:g} x 2 particle diameters")
+        z = np.full((len(xy), 1), b.floor_z + 0.5 * a + layer * a)
+        sites.append(np.concatenate([xy, z], axis=1))
+        layer += 1
+    x = np.concatenate(sites)[:n]
+    jitter = 0.5 * (a - 2.0 * radius.max()) * 0.9
+    x[:, :2] += rng.uniform(-jitter, jitter, size=(n, 2))
+    return x
+
+
+def make_bed(params: BedParams, device: str = "cpu", progress: Callable[[str], None] | None = None) -> Bed:
+    """Pour and settle a bed (no cache)."""
+    validate(params, "bed.")
+    rng = np.random.default_rng(params.seed)
+    n = params.n_particles()
+    r = 0.5 * params.diameter * (1.0 + params.spread * rng.uniform(-1.0, 1.0, size=n))
+    x = pour_positions(params, r, rng)
+    v = np.zeros((n, 3))
+    v[:, 2] = -params.rain_speed
+    v[:, :2] = rng.uniform(-0.05, 0.05, size=(n, 2)) * params.rain_speed
+    table = params.table()
+    a = GrainState.from_numpy(x, r, density=table.materials[0].density, v=v, precision=params.precision, device=device)
+    b = a.twin()
+    cfg = DemSolver.Config(precision=params.precision, device=device, dt_safety=params.dt_safety)
+    sol = DemSolver(cfg, table, params.make_bin(), a)
+    g = 9.8
+    top = float(x[:, 2].max())
+    t_land = (-params.rain_speed + math.sqrt(params.rain_speed**2 + 2 * g * top)) / g
+    chunk = max(1, int(round(0.01 / sol.dt)))
+    t, ke, t0, calm = 0.0, float("inf"), time.time(), 0
+    while True:
+        cur = sol.simulate(a, b, chunk)
+        a, b = (cur, b) if cur is a else (cur, a)
+        t += chunk * sol.dt
+        et, er = a.kinetic_energy()
+        ke = (et + er) / n
+        if progress is not None:
+            progress(
+                f"bed: t = {t:.3f} s, mean KE {ke:.3e} J/particle (threshold {params.ke_threshold:.1e}), {time.time() - t0:.0f} s wall"
+            )
+        calm = calm + 1 if (t > t_land and ke < params.ke_threshold) else 0
+        if calm >= SETTLE_CHECKS:
+            break
+        if t >= params.max_time:
+            raise SimulationError(
+                f"bed did not settle in {params.max_time} s (mean KE {ke:.3e} J > {params.ke_threshold:.1e} J): "
+                "raise bed.max_time or bed.ke_threshold"
+            )
+        sol.check(a)
+    host = a.to_numpy()
+    info = {
+        "n": n,
+        "settle_time": t,
+        "steps": int(round(t / sol.dt)),
+        "dt": sol.dt,
+        "mean_ke": ke,
+        "wall_seconds": time.time() - t0,
+        "packing_fraction": bulk_packing(host["x"], host["radius"], params.make_bin()),
+        "key": params.key(),
+        "version": BED_CODE_VERSION,
+    }
+    info.update({k: v for k, v in sol.stats().items() if k != "list_bytes"})
+    return Bed(params, host["x"], host["v"], host["w"], host["radius"], host["material"], sol.export_history(a), info)
+
+
+def lattice_bed(
+    n: int, diameter: float = 0.006, spread: float = 0.1, seed: int = 0, aspect: float = 0.5
+) -> tuple[np.ndarray, np.ndarray, BoxBin]:
+    """A fast dense bed for benchmarks: FCC [001] layers (in-layer spacing 1.05 x the largest
+    diameter, jittered), each sphere lowered onto the highest of its four supports in the layer
+    below, so the stack stands in contact without overlaps; settle it briefly before timing.
+    The footprint is square, height about ``aspect`` x width. Returns (x, radius, bin)."""
+    rng = np.random.default_rng(seed)
+    r = 0.5 * diameter * (1.0 + spread * rng.uniform(-1.0, 1.0, size=n))
+    a = 1.05 * diameter * (1.0 + spread)
+    h = a / math.sqrt(2.0)  # half cell: sites sit on (p, q) h with p + q + layer even
+    m = max(2, int(math.ceil((n * 0.6 * diameter / (4.0 * aspect * h)) ** (1.0 / 3.0))))
+    p, q = np.meshgrid(np.arange(2 * m), np.arange(2 * m), indexing="ij")
+    x = np.zeros((n, 3))
+    z_prev = np.full((2 * m, 2 * m), np.nan)
+    r_prev = np.zeros((2 * m, 2 * m))
+    xy_prev = np.zeros((2 * m, 2 * m, 2))
+    k, layer = 0, 0
+    while k < n:
+        sel = (p + q + layer) % 2 == 0
+        pp, qq = p[sel], q[sel]
+        cnt = min(len(pp), n - k)
+        pp, qq = pp[:cnt], qq[:cnt]
+        ri = r[k : k + cnt]
+        xy = np.stack([pp, qq], axis=1) * h + 0.5 * a + rng.uniform(-1.0, 1.0, size=(cnt, 2)) * 0.1 * spread * a
+        z = ri.copy()
+        for dp, dq in ((1, 0), (-1, 0), (0, 1), (0, -1)):
+            sp, sq = pp + dp, qq + dq
+            ok = (sp >= 0) & (sp < 2 * m) & (sq >= 0) & (sq < 2 * m)
+            sp, sq = np.clip(sp, 0, 2 * m - 1), np.clip(sq, 0, 2 * m - 1)
+            zs = z_prev[sp, sq]
+            ok &= np.isfinite(zs)
+            dh2 = np.sum((xy - xy_prev[sp, sq]) ** 2, axis=1)
+            lift = np.sqrt(np.maximum((ri + r_prev[sp, sq]) ** 2 * 1.0000001 - dh2, 0.0))
+            z = np.where(ok, np.maximum(z, np.where(ok, zs, 0.0) + lift), z)
+        x[k : k + cnt, :2], x[k : k + cnt, 2] = xy, z
+        z_prev = np.full((2 * m, 2 * m), np.nan)
+        z_prev[pp, qq], r_prev[pp, qq], xy_prev[pp, qq] = z, ri, xy
+        k += cnt
+        layer += 1
+    side = (2 * m - 1) * h + a
+    return x, r, BoxBin(lo=(0.0, 0.0), hi=(side, side), floor_z=0.0, height=float(x[:, 2].max() + a))
+
+
+def bed_path(params: BedParams) -> Path:
+    path = cache_dir() / "beds"
+    path.mkdir(parents=True, exist_ok=True)
+    return path / f"{params.key()}.npz"
+
+
+def save_bed(bed: Bed, path: Path) -> None:
+    arrays = dict(x=bed.x, v=bed.v, w=bed.w, radius=bed.radius, material=bed.material)
+    arrays.update({f"history_{k}": v for k, v in bed.history.items()})
+    meta = json.dumps({"params": dataclasses.asdict(bed.params), "info": bed.info})
+    tmp = path.with_name(path.name + ".tmp.npz")
+    np.savez_compressed(tmp, meta=np.array(meta), **arrays)
+    tmp.replace(path)
+
+
+def load_bed(path: Path) -> Bed:
+    with np.load(path) as z:
+        meta = json.loads(str(z["meta"]))
+        hist = {k[len("history_") :]: z[k] for k in z.files if k.startswith("history_")}
+        p = meta["params"]
+        p["size"] = tuple(p["size"])
+        params = build(BedParams, p, "bed.")
+        return Bed(params, z["x"], z["v"], z["w"], z["radius"], z["material"], hist, meta["info"])
+
+
+def load_or_make_bed(params: BedParams, device: str = "cpu", progress: Callable[[str], None] | None = None, refresh: bool = False) -> Bed:
+    """The cached bed for ``params``, made (and cached) if absent or ``refresh``."""
+    path = bed_path(params)
+    if path.exists() and not refresh:
+        bed = load_bed(path)
+        bed.info["cached"] = True
+        return bed
+    bed = make_bed(params, device, progress)
+    save_bed(bed, path)
+    bed.info["cached"] = False
+    return bed
+
+
+def bulk_packing(x: np.ndarray, radius: np.ndarray, b: Bin, samples: int = 40000) -> float:
+    """Solid fraction in the bed's interior by Monte Carlo point sampling (seeded, +-0.003).
+
+    Region: 2 mean diameters from the side walls and the floor, up to 3 below the surface
+    (the 98th percentile of centre heights).
+    """
+    d = 2.0 * float(radius.mean())
+    lo, hi = b.bounds()
+    top = float(np.quantile(x[:, 2], 0.98)) - 3.0 * d
+    z0 = lo[2] + 2.0 * d
+    if top <= z0:
+        return float("nan")
+    rng = np.random.default_rng(12345)
+    pts = rng.uniform([lo[0] + 2 * d, lo[1] + 2 * d, z0], [hi[0] - 2 * d, hi[1] - 2 * d, top], size=(samples, 3))
+    pts = pts[b.inside(pts[:, :2], 2.0 * d)]
+    near = (x[:, 2] > z0 - 2 * d) & (x[:, 2] < top + 2 * d)
+    xc, rc = x[near], radius[near]
+    inside = np.zeros(len(pts), dtype=bool)
+    for s in range(0, len(pts), 1024):
+        p = pts[s : s + 1024]
+        d2 = np.sum((p[:, None, :] - xc[None, :, :]) ** 2, axis=-1)
+        inside[s : s + 1024] = np.any(d2 < rc[None, :] ** 2, axis=1)
+    return float(inside.mean())
+
+
+class _Parser(argparse.ArgumentParser):
+    argv: list[str] = []
+
+    def error(self, message: str):  # one clear InputError instead of argparse's exit
+        raise InputError("graindrill bed", " ".join(self.argv), message)
+
+    def exit(self, status: int = 0, message: str | None = None):
+        if status:
+            raise InputError("graindrill bed", " ".join(self.argv), message or "valid flags")
+        raise SystemExit(status)
+
+
+def bed_command(argv: list[str]) -> int:
+    """``graindrill bed [--bin box|cylinder] [--size W[,D]] [--diameter D] [--spread S] [--height H | --count N]
+    [--seed N] [--shear-modulus G] [--ke-threshold J] [--device cpu|cuda] [--precision P] [--out FILE] [--refresh]``."""
+    ap = _Parser(prog="graindrill bed", description="pour and settle a grain bed, cached by its parameters")
+    ap.argv = list(argv)
+    ap.add_argument("--bin", default="box")
+    ap.add_argument("--size", default="0.1", help="box floor W[,D] or cylinder diameter, m")
+    ap.add_argument("--diameter", type=float, default=0.006)
+    ap.add_argument("--spread", type=float, default=0.1)
+    ap.add_argument("--height", type=float, default=None)
+    ap.add_argument("--count", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--shear-modulus", type=float, default=None)
+    ap.add_argument("--ke-threshold", type=float, default=1e-10)
+    ap.add_argument("--max-time", type=float, default=5.0)
+    ap.add_argument("--precision", default="float32")
+    ap.add_argument("--device", default="cpu")
+    ap.add_argument("--out", default=None, help="also write the bed to this .npz file")
+    ap.add_argument("--refresh", action="store_true", help="pour again even if cached")
+    ns = ap.parse_args(argv)
+    try:
+        parts = [float(s) for s in ns.size.replace("x", ",").split(",") if s]
+    except ValueError:
+        raise InputError("bed.size", ns.size, "W or W,D in metres") from None
+    if len(parts) not in (1, 2):
+        raise InputError("bed.size", ns.size, "W or W,D in metres")
+    size = (parts[0], parts[-1])
+    if ns.device not in ("cpu", "cuda") and not ns.device.startswith("cuda:"):
+        raise InputError("bed.device", ns.device, "cpu, cuda or cuda:N")
+    table = dict(bin=ns.bin, size=size, diameter=ns.diameter, spread=ns.spread, seed=ns.seed, ke_threshold=ns.ke_threshold)
+    table.update(max_time=ns.max_time, precision=ns.precision, shear_modulus=ns.shear_modulus)
+    table["height"] = ns.height if (ns.height is not None or ns.count is not None) else 0.05
+    if ns.count is not None:
+        table["count"] = ns.count
+    params = build(BedParams, table, "bed.")
+    bed = load_or_make_bed(params, ns.device, progress=lambda s: print(s, flush=True), refresh=ns.refresh)
+    src = "cache" if bed.info.get("cached") else "poured"
+    print(f"bed: {len(bed.x)} particles ({src}) at {bed_path(params)}; packing fraction {bed.info['packing_fraction']:.3f}")
+    if ns.out:
+        out = Path(ns.out)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        save_bed(bed, out)
+        print(f"bed: written to {out}")
+    return 0

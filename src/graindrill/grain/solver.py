@@ -1,0 +1,473 @@
+"""The DEM solver: contact forces, walls, external contact providers and integration.
+
+``DemSolver(config, table, bin, state).step(state_in, state_out, dt)`` advances the bed one
+step. Per step (kernel launches, no host reads on the graph-captured path):
+
+1. neighbour-list rebuild if the last step flagged one (``wp.capture_if`` when capturing);
+2. contact providers (e.g. grain-machine contact): the solver zeroes
+   ``state_in.force_ext / torque_ext / roll_ext`` and calls ``provider.apply(solver, state_in,
+   dt)`` for each, whose kernels accumulate into those arrays;
+3. one fused kernel per particle: gather over its neighbour slots (each particle computes
+   all its own pair forces, no atomics, bit-exactly antisymmetric), its walls, the external
+   accumulators and gravity, then integrates with :func:`integrate_sphere` (semi-implicit
+   Euler) into ``state_out`` and flags a rebuild if it moved more than half the skin.
+"""
+
+import dataclasses
+import functools
+from collections.abc import Sequence
+from types import SimpleNamespace
+from typing import Any, Protocol
+
+import numpy as np
+import warp as wp
+
+from graindrill.errors import InputError, SimulationError
+from graindrill.fields import param, validate
+from graindrill.grain import contact
+from graindrill.grain.materials import PAIR_WIDTH, MaterialTable
+from graindrill.grain.neighbors import FLAG_MAX_NEEDED, FLAG_OVERFLOW, Grid, NeighborList, cell_size, export_history, import_history
+from graindrill.grain.neighbors import kernels as nbr_kernels
+from graindrill.grain.state import GrainState, scalar_type
+from graindrill.grain.timestep import DEFAULT_SAFETY, check_dt, default_dt, max_dt, min_rayleigh_time
+from graindrill.grain.walls import KIND_NONE, WALL_PARAMS, Bin, check_bin, wall_geometry
+
+
+class ContactProvider(Protocol):
+    """Extra contacts or external forces (e.g. grain-machine bodies), added before integration."""
+
+    def apply(self, solver: "DemSolver", state: GrainState, dt: float) -> None:
+        """Launch kernels that accumulate into ``state.force_ext``, ``torque_ext``, ``roll_ext``."""
+
+    def reorder(self, solver: "DemSolver", new_to_old: wp.array, old_to_new: wp.array) -> None:
+        """Permute per-particle data the provider keeps (index k now holds old particle new_to_old[k])."""
+
+
+@wp.func
+def integrate_sphere(x: Any, v: Any, w: Any, f: Any, t: Any, roll: Any, m: Any, inertia: Any, dt: Any):
+    """Semi-implicit (symplectic) Euler for a sphere, with implicit constant rolling resistance.
+
+    v' = v + dt f/m; x' = x + dt v'; w* = w + dt t/I; then the rolling torque of magnitude
+    ``roll`` acts against w*: |w'| = max(0, |w*| - dt roll / I), w' parallel to w*.
+    """
+    zero = type(m)(0.0)
+    v_new = v + f * (dt / m)
+    w_new = w + t * (dt / inertia)
+    wm = wp.length(w_new)
+    if wm > zero:
+        w_new = w_new * wp.max(zero, type(m)(1.0) - roll * dt / (inertia * wm))
+    return x + v_new * dt, v_new, w_new
+
+
+@functools.cache
+def _kernels(scalar: Any) -> SimpleNamespace:
+    vec3 = wp.types.vector(3, scalar)
+    pvec = wp.types.vector(PAIR_WIDTH, scalar)
+    wvec = wp.types.vector(WALL_PARAMS, scalar)
+    half = scalar(0.5)
+
+    @wp.kernel(module="unique")
+    def step(
+        x_in: wp.array(dtype=vec3),
+        v_in: wp.array(dtype=vec3),
+        w_in: wp.array(dtype=vec3),
+        radius_in: wp.array(dtype=scalar),
+        mass_in: wp.array(dtype=scalar),
+        inertia_in: wp.array(dtype=scalar),
+        material_in: wp.array(dtype=wp.int32),
+        has_ext: int,
+        force_ext_in: wp.array(dtype=vec3),
+        torque_ext_in: wp.array(dtype=vec3),
+        roll_ext_in: wp.array(dtype=scalar),
+        pairs_in: wp.array(dtype=pvec),
+        n_mat: int,
+        gravity: vec3,
+        dt: scalar,
+        clamp: int,
+        count_in: wp.array(dtype=wp.int32),
+        nbr_in: wp.array2d(dtype=wp.int32),
+        mask_inout: wp.array(dtype=wp.int32),
+        spring_inout: wp.array2d(dtype=vec3),
+        wall_kind: int,
+        n_walls: int,
+        wall_p: wvec,
+        wall_mat: int,
+        wall_mask_inout: wp.array(dtype=wp.int32),
+        wall_spring_inout: wp.array2d(dtype=vec3),
+        xref_in: wp.array(dtype=vec3),
+        half_skin2: scalar,
+        store: int,
+        x_out: wp.array(dtype=vec3),
+        v_out: wp.array(dtype=vec3),
+        w_out: wp.array(dtype=vec3),
+        rebuild_out: wp.array(dtype=wp.int32),
+        force_out: wp.array(dtype=vec3),
+        torque_out: wp.array(dtype=vec3),
+        roll_out: wp.array(dtype=scalar),
+    ):
+        i = wp.tid()
+        xi = x_in[i]
+        vi = v_in[i]
+        wi = w_in[i]
+        ri = radius_in[i]
+        mi = mass_in[i]
+        mat_i = material_in[i]
+        f = vec3()
+        t = vec3()
+        roll = scalar(0.0)
+        if has_ext != 0:
+            f = force_ext_in[i]
+            t = torque_ext_in[i]
+            roll = roll_ext_in[i]
+        # ---- grain-grain: canonical pair (a = lower index) so both sides compute the same bits
+        mask = mask_inout[i]
+        new_mask = int(0)  # noqa: UP018 (warp: a typed, mutable loop variable)
+        for s in range(count_in[i]):
+            j = nbr_in[s, i]
+            xj = x_in[j]
+            rj = radius_in[j]
+            xa = xi
+            xb = xj
+            ra = ri
+            rb = rj
+            if j < i:
+                xa = xj
+                xb = xi
+                ra = rj
+                rb = ri
+            d = xb - xa
+            dist2 = wp.dot(d, d)
+            rsum = ra + rb
+            if dist2 < rsum * rsum:
+                vj = v_in[j]
+                wj = w_in[j]
+                mj = mass_in[j]
+                mat_j = material_in[j]
+                va = vi
+                vb = vj
+                wa = wi
+                wb = wj
+                ma = mi
+                mb = mj
+                mat_a = mat_i
+                mat_b = mat_j
+                if j < i:
+                    va = vj
+                    vb = vi
+                    wa = wj
+                    wb = wi
+                    ma = mj
+                    mb = mi
+                    mat_a = mat_j
+                    mat_b = mat_i
+                dist = wp.sqrt(dist2)
+                n = d / dist
+                delta = rsum - dist
+                la = ra - delta * half
+                lb = rb - delta * half
+                v_rel = contact.point_velocity(va, wa, n * la) - contact.point_velocity(vb, wb, -(n * lb))
+                p = pairs_in[mat_a * n_mat + mat_b]
+                sp = vec3()
+                if (mask & (1 << s)) != 0:
+                    sp = spring_inout[s, i]
+                fa, sp_new, fn = contact.hertz_mindlin(
+                    n, delta, v_rel, sp, dt, p[0], p[1], contact.effective_pair(ra, rb), contact.effective_pair(ma, mb), p[2], p[3], clamp
+                )
+                spring_inout[s, i] = sp_new
+                new_mask = new_mask | (1 << s)
+                if i < j:
+                    f = f + fa
+                    t = t + contact.contact_torque(la, n, fa)
+                    roll = roll + contact.rolling_magnitude(p[4], fn, la)
+                else:
+                    f = f - fa
+                    t = t + contact.contact_torque(lb, n, fa)
+                    roll = roll + contact.rolling_magnitude(p[4], fn, lb)
+        if new_mask != mask:
+            mask_inout[i] = new_mask
+        # ---- walls (static): R* = r_i, m* = m_i
+        if n_walls > 0:
+            wmask = wall_mask_inout[i]
+            new_wmask = int(0)  # noqa: UP018 (warp: a typed, mutable loop variable)
+            for k in range(n_walls):
+                nw, dist = wall_geometry(wall_kind, wall_p, k, xi)
+                delta = ri - dist
+                if delta > scalar(0.0):
+                    p = pairs_in[mat_i * n_mat + wall_mat]
+                    sp = vec3()
+                    if (wmask & (1 << k)) != 0:
+                        sp = wall_spring_inout[k, i]
+                    v_rel = contact.point_velocity(vi, wi, nw * dist)
+                    fw, sp_new, fn = contact.hertz_mindlin(nw, delta, v_rel, sp, dt, p[0], p[1], ri, mi, p[2], p[3], clamp)
+                    wall_spring_inout[k, i] = sp_new
+                    new_wmask = new_wmask | (1 << k)
+                    f = f + fw
+                    t = t + contact.contact_torque(dist, nw, fw)
+                    roll = roll + contact.rolling_magnitude(p[4], fn, dist)
+            if new_wmask != wmask:
+                wall_mask_inout[i] = new_wmask
+        if store != 0:
+            force_out[i] = f
+            torque_out[i] = t
+            roll_out[i] = roll
+        x_new, v_new, w_new = integrate_sphere(xi, vi, wi, f + gravity * mi, t, roll, mi, inertia_in[i], dt)
+        x_out[i] = x_new
+        v_out[i] = v_new
+        w_out[i] = w_new
+        dr = x_new - xref_in[i]
+        if wp.dot(dr, dr) > half_skin2:
+            rebuild_out[0] = 1
+
+    return SimpleNamespace(step=step)
+
+
+class DemSolver:
+    """Hertz-Mindlin DEM of spheres in a static bin, on CPU or CUDA (same kernels)."""
+
+    @dataclasses.dataclass(frozen=True)
+    class Config:
+        """Solver settings (SI units)."""
+
+        dt: float | None = param(None, unit="s", lo=0.0, lo_open=True, doc="time step; None: dt_safety x Rayleigh time")
+        dt_safety: float = param(DEFAULT_SAFETY, lo=0.01, hi=0.5, doc="default dt as a fraction of the Rayleigh time")
+        gravity: tuple[float, float, float] = param((0.0, 0.0, -9.8), unit="m/s2", doc="gravitational acceleration (z up)")
+        skin: float = param(0.1, lo=0.0, hi=2.0, lo_open=True, doc="neighbour skin as a fraction of the largest diameter")
+        max_neighbors: int = param(20, lo=1, hi=32, doc="neighbour slots per particle (overflow is an error)")
+        precision: str = param("float32", choices=("float32", "float64"), doc="scalar type of all arrays and kernels")
+        device: str = param("cpu", doc="warp device: cpu, cuda, cuda:N")
+        rolling_model: str = param("constant", choices=("constant",), doc="rolling friction model (EDEM type A); EPSD is not yet written")
+        clamp_normal: bool = param(False, doc="clamp the total normal force at zero (raises the recovered restitution)")
+        reorder: bool = param(True, doc="sort particles by grid cell at every neighbour rebuild")
+        store_forces: bool = param(False, doc="keep per-particle contact force, torque and rolling magnitude (diagnostics)")
+        max_cells: int = param(1 << 24, lo=1, doc="largest cell grid; cells grow when the bin would need more")
+
+    def __init__(
+        self,
+        config: "DemSolver.Config",
+        table: MaterialTable,
+        bin: Bin | None,
+        state: GrainState,
+        providers: Sequence[ContactProvider] = (),
+    ):
+        validate(config, "grain.")
+        self.config = config
+        if state.precision != config.precision:
+            raise InputError("grain.precision", config.precision, f"the precision of the state ({state.precision})")
+        self.table, self.bin, self.providers = table, bin, list(providers)
+        self.device = state.device
+        self.n = state.n
+        self.scalar = scalar_type(config.precision)
+        self.vec3 = state.vec3
+        self.k = _kernels(self.scalar)
+        self.kn = nbr_kernels(self.scalar)
+        host = state.to_numpy(order="index")
+        mats = sorted(set(int(m) for m in host["material"]))
+        for m in mats:
+            if not 0 <= m < table.n:
+                raise InputError("grain.material", m, f"material ids in [0, {table.n - 1}]")
+        r = host["radius"]
+        self.r_max = float(r.max()) if self.n else 1.0
+        self.t_rayleigh = min_rayleigh_time([table.materials[m] for m in mats], float(r.min())) if self.n else 1.0
+        self.dt = check_dt(config.dt if config.dt is not None else default_dt(self.t_rayleigh, config.dt_safety), self.t_rayleigh)
+        self.dt_max = max_dt(self.t_rayleigh)
+        self.skin = config.skin * 2.0 * self.r_max
+        z = dict(device=self.device)
+        self.pairs = wp.array(
+            table.pack().astype(np.float32 if config.precision == "float32" else np.float64),
+            dtype=wp.types.vector(PAIR_WIDTH, self.scalar),
+            **z,
+        )
+        # walls
+        if bin is not None:
+            check_bin(bin)
+            self.wall_kind, self.n_walls, self.wall_mat = bin.kind, bin.n_walls, table.index(bin.material)
+            self.wall_p = wp.types.vector(WALL_PARAMS, self.scalar)(*[float(v) for v in bin.pack()])
+            for m in mats:
+                table.pair(m, self.wall_mat)
+        else:
+            self.wall_kind, self.n_walls, self.wall_mat = KIND_NONE, 0, 0
+            self.wall_p = wp.types.vector(WALL_PARAMS, self.scalar)()
+        for a in mats:
+            for b in mats:
+                table.pair(a, b)
+        nw = max(self.n_walls, 1)
+        self.wall_mask = wp.zeros(self.n, dtype=wp.int32, **z)
+        self.wall_spring = wp.zeros((nw, max(self.n, 1)), dtype=self.vec3, **z)
+        # neighbour list and grid
+        self.nl = NeighborList(self.n, config.max_neighbors, self.vec3, self.device)
+        lo = host["x"].min(axis=0) if self.n else np.zeros(3)
+        hi = host["x"].max(axis=0) if self.n else np.ones(3)
+        if bin is not None:
+            blo, bhi = bin.bounds()
+            lo, hi = np.minimum(lo, blo), np.maximum(hi, bhi)
+        cell = cell_size(self.r_max, self.skin)
+        self.grid = Grid(lo - cell, hi + cell, cell, min(config.max_cells, max(4 * self.n, 4096)))
+        self.nl.set_grid(self.grid)
+        # scratch for reordering and diagnostics
+        self._scr_v = wp.zeros(self.n, dtype=self.vec3, **z)
+        self._scr_s = wp.zeros(self.n, dtype=self.scalar, **z)
+        self._scr_i = wp.zeros(self.n, dtype=wp.int32, **z)
+        self._scr_rows = wp.zeros((nw, max(self.n, 1)), dtype=self.vec3, **z)
+        self.force = wp.zeros(self.n, dtype=self.vec3, **z)
+        self.torque = wp.zeros(self.n, dtype=self.vec3, **z)
+        self.roll = wp.zeros(self.n, dtype=self.scalar, **z)
+        self._graphs: dict[tuple, Any] = {}
+        self.gravity = tuple(config.gravity)  # may be changed between steps (e.g. fast settling)
+
+    # ------------------------------------------------------------------ stepping
+    def check_dt(self, dt: float | None) -> float:
+        """The step to use: ``dt`` or the solver's, refused beyond 0.5 T_R (InputError ``grain.dt``)."""
+        return self.dt if dt is None else check_dt(dt, self.t_rayleigh)
+
+    def request_rebuild(self) -> None:
+        """Rebuild the neighbour list before the next step (after editing positions by hand)."""
+        self.nl.rebuild.fill_(1)
+
+    def step(self, state_in: GrainState, state_out: GrainState, dt: float | None = None) -> None:
+        """Advance ``state_in`` by ``dt`` into ``state_out`` (the two must share static arrays
+        or be twins; a rebuild may reorder ``state_in``'s particles in place)."""
+        dt = self.check_dt(dt)
+        if state_in.n != self.n or state_out.n != self.n:
+            raise InputError("grain.state", state_in.n, f"a state of {self.n} particles")
+        if self.n == 0:
+            return
+        if self.device.is_capturing:
+            wp.capture_if(self.nl.rebuild, on_true=self._rebuild, state_in=state_in, state_out=state_out)
+        elif self.nl.rebuild.numpy()[0]:
+            self._rebuild(state_in, state_out)
+            self.check()
+        has_ext = 0
+        if self.providers:
+            has_ext = 1
+            state_in.force_ext.zero_()
+            state_in.torque_ext.zero_()
+            state_in.roll_ext.zero_()
+            for p in self.providers:
+                p.apply(self, state_in, dt)
+        s, nl = state_in, self.nl
+        g = self.vec3(*[float(c) for c in self.gravity])
+        wp.launch(
+            self.k.step,
+            dim=self.n,
+            inputs=[s.x, s.v, s.w, s.radius, s.mass, s.inertia, s.material, has_ext, s.force_ext, s.torque_ext, s.roll_ext,
+                    self.pairs, self.table.n, g, self.scalar(dt), int(self.config.clamp_normal),
+                    nl.count, nl.nbr, nl.mask, nl.spring,
+                    self.wall_kind, self.n_walls, self.wall_p, self.wall_mat, self.wall_mask, self.wall_spring,
+                    nl.x_ref, self.scalar((0.5 * self.skin) ** 2), int(self.config.store_forces)],
+            outputs=[state_out.x, state_out.v, state_out.w, nl.rebuild, self.force, self.torque, self.roll],
+            device=self.device,
+        )  # fmt: skip
+
+    def simulate(self, a: GrainState, b: GrainState, n_steps: int, dt: float | None = None, graph: bool | None = None) -> GrainState:
+        """Step ``a -> b -> a ...`` ``n_steps`` times; return the state holding the result.
+
+        On CUDA (``graph=None``) two steps are captured once into a CUDA graph (rebuilds as
+        conditional nodes) and replayed; the overflow check runs at the end.
+        """
+        dt = self.check_dt(dt)
+        use_graph = self.device.is_cuda if graph is None else graph
+        if use_graph and n_steps >= 2:
+            key = (id(a), id(b), dt, self.gravity)
+            if key not in self._graphs:
+                self.step(a, b, dt)  # compile and build outside the capture
+                self.step(b, a, dt)
+                n_steps -= 2
+                with wp.ScopedCapture(device=self.device) as cap:
+                    self.step(a, b, dt)
+                    self.step(b, a, dt)
+                self._graphs[key] = cap.graph
+            for _ in range(n_steps // 2):
+                wp.capture_launch(self._graphs[key])
+            if n_steps % 2:
+                self.step(a, b, dt)
+                a, b = b, a
+        else:
+            for _ in range(n_steps):
+                self.step(a, b, dt)
+                a, b = b, a
+        self.check()
+        return a
+
+    # ------------------------------------------------------------------ rebuild
+    def _rebuild(self, state_in: GrainState, state_out: GrainState) -> None:
+        nl, kn, n, s = self.nl, self.kn, self.n, state_in
+        gl = self.vec3(*[float(c) for c in self.grid.lower])
+        inv_cell = self.scalar(1.0 / self.grid.cell)
+        dims = wp.vec3i(*self.grid.dims)
+        dev = self.device
+        wp.launch(kn.cell_keys, n, inputs=[s.x, gl, inv_cell, dims], outputs=[nl.keys, nl.ids], device=dev)
+        wp.utils.radix_sort_pairs(nl.keys, nl.ids, n)
+        reorder = int(self.config.reorder)
+        if reorder:
+            wp.launch(kn.inverse, n, inputs=[nl.ids], outputs=[nl.inv], device=dev)
+            shared = state_out.radius.ptr == s.radius.ptr
+            for arr, scr, kern in self._reorder_arrays(s, state_out, shared):
+                wp.launch(kern, n, inputs=[nl.ids, arr], outputs=[scr], device=dev)
+                wp.copy(arr, scr)
+            if self.n_walls:
+                wp.launch(kn.gather_rows, (self.n_walls, n), inputs=[nl.ids, self.wall_spring], outputs=[self._scr_rows], device=dev)
+                wp.copy(self.wall_spring, self._scr_rows)
+            for p in self.providers:
+                hook = getattr(p, "reorder", None)
+                if hook is not None:
+                    hook(self, nl.ids, nl.inv)
+        wp.launch(
+            kn.permute_list, n, inputs=[reorder, nl.ids, nl.inv, nl.count, nl.nbr, nl.mask, nl.spring],
+            outputs=[nl.old_count, nl.old_nbr, nl.old_mask, nl.old_spring], device=dev,
+        )  # fmt: skip
+        wp.launch(kn.cell_ranges, n, inputs=[nl.keys, n, dims], outputs=[nl.cell_start, nl.cell_end], device=dev)
+        wp.launch(
+            kn.build, n,
+            inputs=[s.x, s.radius, reorder, nl.ids, nl.keys, gl, inv_cell, dims, nl.cell_start, nl.cell_end, self.scalar(self.skin),
+                    nl.capacity, nl.old_count, nl.old_nbr, nl.old_mask, nl.old_spring],
+            outputs=[nl.count, nl.nbr, nl.mask, nl.spring, nl.x_ref, nl.flags], device=dev,
+        )  # fmt: skip
+        nl.rebuild.zero_()
+
+    def _reorder_arrays(self, s: GrainState, out: GrainState, shared: bool) -> list[tuple[wp.array, wp.array, wp.Kernel]]:
+        kn = self.kn
+        rows = [(s.x, self._scr_v, kn.gather_vec3), (s.v, self._scr_v, kn.gather_vec3), (s.w, self._scr_v, kn.gather_vec3)]
+        statics = [
+            (s.radius, self._scr_s, kn.gather_scalar),
+            (s.mass, self._scr_s, kn.gather_scalar),
+            (s.inertia, self._scr_s, kn.gather_scalar),
+        ]
+        statics += [(s.material, self._scr_i, kn.gather_int), (s.pid, self._scr_i, kn.gather_int)]
+        rows += [(self.wall_mask, self._scr_i, kn.gather_int)] + statics
+        if not shared:
+            rows += [(out.radius, self._scr_s, kn.gather_scalar), (out.mass, self._scr_s, kn.gather_scalar)]
+            rows += [
+                (out.inertia, self._scr_s, kn.gather_scalar),
+                (out.material, self._scr_i, kn.gather_int),
+                (out.pid, self._scr_i, kn.gather_int),
+            ]
+        return rows
+
+    # ------------------------------------------------------------------ guards and read-outs
+    def check(self, state: GrainState | None = None) -> None:
+        """Raise SimulationError on neighbour overflow (or non-finite positions in ``state``)."""
+        f = self.nl.flags.numpy()
+        if f[FLAG_OVERFLOW] > 0:
+            raise SimulationError(
+                f"grain neighbour list overflow: {int(f[FLAG_OVERFLOW])} pairs did not fit (a particle needed "
+                f"{int(f[FLAG_MAX_NEEDED])} slots, capacity grain.max_neighbors = {self.nl.capacity}); "
+                "raise grain.max_neighbors (<= 32) or lower grain.skin"
+            )
+        if state is not None and not np.all(np.isfinite(state.x.numpy())):
+            raise SimulationError("grain state has non-finite positions: lower grain.dt or check the contact parameters")
+
+    def stats(self) -> dict[str, Any]:
+        """Neighbour statistics: rebuilds, overflow, largest count needed, mean count, memory."""
+        st = self.nl.stats()
+        st["mean_neighbors"] = float(self.nl.count.numpy().mean()) if self.n else 0.0
+        st["mean_contacts"] = float(np.mean([bin(int(m) & 0xFFFFFFFF).count("1") for m in self.nl.mask.numpy()])) if self.n else 0.0
+        st["list_bytes"] = self.nl.bytes()
+        return st
+
+    def export_history(self, state: GrainState) -> dict[str, np.ndarray]:
+        """Tangential springs of the touching pairs and walls, by permanent id (for bed caches)."""
+        return export_history(self.nl, self.wall_mask, self.wall_spring, state.pid)
+
+    def import_history(self, state: GrainState, history: dict[str, np.ndarray]) -> None:
+        """Restore springs from :meth:`export_history`; carried over at the next (forced) rebuild."""
+        import_history(self.nl, self.wall_mask, self.wall_spring, state.pid, history)

@@ -1,0 +1,24 @@
+"""The benchmark script's fast --test mode runs and writes its JSON."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+SCRIPT = Path(__file__).resolve().parent.parent / "scripts" / "bench_grain.py"
+
+
+def test_bench_grain_test_mode(tmp_path):
+    spec = importlib.util.spec_from_file_location("bench_grain", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "bench.json"
+    assert mod.main(["--test", "--card", "h100", "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    row = data["results"][0]
+    assert row["n"] == 300 and row["particle_steps_per_s"] > 0
+    assert row["mean_contacts"] > 2.0  # the lattice bed stands in contact
+    assert row["bandwidth_bound"] == 3.35e12 / row["bytes_compulsory"]
+    comp, _ = mod.bytes_per_particle_step(4, 10.0, 6.0)
+    assert comp == (4 * 12 + 3 * 4 + 16) + 3 * 12 + 40 + 144
