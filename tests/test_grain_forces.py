@@ -129,21 +129,23 @@ class Reference:
 
 
 def random_cluster(n: int, seed: int):
-    """Overlapping spheres (overlaps up to ~3 % of R) in the bin, touching the floor and walls."""
+    """A connected cluster of overlapping spheres (overlaps up to 3 % of R) grown from the floor of
+    the bin: each new sphere is placed just overlapping a random earlier one, inside the walls."""
     rng = np.random.default_rng(seed)
-    xs, rs = [], []
+    xs, rs = np.array([[0.0, 0.0, 0.00295]]), np.array([0.003])
     while len(xs) < n:
         r = 0.003 * (1 + 0.1 * rng.uniform(-1, 1))
-        p = np.array([rng.uniform(-0.009 + 0.97 * r, 0.009 - 0.97 * r), rng.uniform(-0.009 + 0.97 * r, 0.009 - 0.97 * r), 0])
-        p[2] = rng.uniform(0.97 * r, 0.02)
-        ok = all(np.linalg.norm(p - q) > 0.97 * (r + s) for q, s in zip(xs, rs))
-        if ok:
-            xs.append(p)
-            rs.append(r)
-    x, r = np.array(xs), np.array(rs)
+        k = rng.integers(len(xs))
+        u = rng.normal(size=3)
+        p = xs[k] + u / np.linalg.norm(u) * 0.985 * (rs[k] + r)
+        lo, hi = -0.009 + 0.97 * r, 0.009 - 0.97 * r
+        if not (lo <= p[0] <= hi and lo <= p[1] <= hi and 0.97 * r <= p[2] <= 0.03):
+            continue
+        if np.all(np.linalg.norm(xs - p, axis=1) > 0.97 * (rs + r)):
+            xs, rs = np.vstack([xs, p]), np.append(rs, r)
     v = rng.normal(0, 0.05, size=(n, 3))
     w = rng.normal(0, 60.0, size=(n, 3))  # fast spins: many contacts slide (Coulomb truncation)
-    return x, r, v, w
+    return xs, rs, v, w
 
 
 @pytest.mark.parametrize("precision", ["float64", "float32"])
@@ -171,16 +173,22 @@ def test_forces_torques_history_match_numpy(precision):
         worst["f"] = max(worst["f"], np.abs(fw - fr).max() / fscale)
         worst["t"] = max(worst["t"], np.abs(tw - tr).max() / tscale)
         worst["roll"] = max(worst["roll"], np.abs(rw - rr).max() / max(rr.max(), 1e-30))
+        if k == 0:
+            first = max(worst["f"], worst["t"], worst["roll"])
         a, b = b, a
         worst["x"] = max(worst["x"], np.abs(a.to_numpy()["x"] - ref.x).max() / 0.003)
         touched += len(ref.springs) + len(ref.walls)
     assert sol.stats()["rebuilds"] >= 6
     assert touched > 10 * steps  # the cluster really is in contact
     assert TRUNCATED[0] > 20  # and many contacts slide
-    tol = {"float64": 1e-10, "float32": 2e-3}[precision]
-    print(precision, worst, "contacts", touched, "sliding", TRUNCATED[0])
+    # float64: the whole 40-step history agrees to rounding. float32: one evaluation agrees to
+    # single-precision rounding; over 40 steps stick/slip decisions near the Coulomb limit can
+    # differ from the float64 trajectory, so the history bound is looser.
+    tol_first, tol = {"float64": (1e-12, 1e-10), "float32": (1e-5, 5e-2)}[precision]
+    print(precision, "first step", first, "worst over the run", worst, "contacts", touched, "sliding", TRUNCATED[0])
+    assert first < tol_first
     assert worst["f"] < tol and worst["t"] < tol and worst["roll"] < tol
-    assert worst["x"] < tol * 1e-2
+    assert worst["x"] < {"float64": 1e-13, "float32": 1e-5}[precision]
 
 
 def test_pair_force_is_bitwise_antisymmetric():

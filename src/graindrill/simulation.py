@@ -41,7 +41,7 @@ class Simulation:
             self.model: mujoco.MjModel = load_model_file(phys.model)
             self.model.opt.timestep = phys.timestep
         else:
-            self.model = build_model(self.params, timestep=phys.timestep, floor=phys.floor)
+            self.model = build_model(self.params, timestep=phys.timestep, floor=phys.floor, floor_z=0.0)
         self.model.opt.gravity[:] = phys.gravity
         self.data = mujoco.MjData(self.model)
         m = self.model

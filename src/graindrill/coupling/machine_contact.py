@@ -42,6 +42,20 @@ N_FLAGS = 3
 
 
 @wp.func
+def find_slot(slot_part: wp.array2d(dtype=wp.int32), i: int, p: int, n_slots: int):
+    """History slot of particle ``i`` holding part ``p`` (-1 if none) and its first free slot (-1 if none)."""
+    slot = int(-1)
+    free = int(-1)
+    for s in range(n_slots):
+        sp = slot_part[i, s]
+        if sp == p:
+            slot = s
+        if sp < 0 and free < 0:
+            free = s
+    return slot, free
+
+
+@wp.func
 def to_precision(q: wp.vec3f, like: Any):
     """``q`` as a vector of ``like``'s scalar type."""
     return type(like)(type(like[0])(q[0]), type(like[0])(q[1]), type(like[0])(q[2]))
@@ -114,7 +128,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         f_acc = vec3(zero, zero, zero)
         t_acc = vec3(zero, zero, zero)
         roll = zero
-        touched = 0
+        touched = int(0)
         for p in range(n_parts):
             b = part_body_in[p]
             wb = body_w_in[b]
@@ -158,14 +172,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
             arm = c - xi
             v_rel = v_in[i] + wp.cross(w_in[i], arm) - (body_v_in[b] + wp.cross(wb, c - X))
             # tangential history slot of this part
-            slot = -1
-            free = -1
-            for s in range(n_slots):
-                sp = slot_part[i, s]
-                if sp == p:
-                    slot = s
-                if sp < 0 and free < 0:
-                    free = s
+            slot, free = find_slot(slot_part, i, p, n_slots)
             spring = vec3(zero, zero, zero)
             if slot >= 0:
                 spring = slot_spring[i, slot]

@@ -79,10 +79,12 @@ class MachineParams:
     )
     # --- motors (ours: the paper gives none) ---
     motor_max_speed_rpm: float = param(1000.0, unit="rpm", lo=1.0, hi=10000.0, doc="|speed target| limit of every rotor motor")
-    screw_torque_limit: float = param(10.0, unit="N m", lo=0.0, hi=1000.0, lo_open=True, doc="torque limit of each screw motor")
-    conveyor_torque_limit: float = param(10.0, unit="N m", lo=0.0, hi=1000.0, lo_open=True, doc="torque limit of the conveyor motor")
+    screw_torque_limit: float = param(
+        40.0, unit="N m", lo=0.0, hi=1000.0, lo_open=True, doc="torque limit of each screw motor (ours: above the 10-30 N m grain drag seen in the bed)"
+    )
+    conveyor_torque_limit: float = param(20.0, unit="N m", lo=0.0, hi=1000.0, lo_open=True, doc="torque limit of the conveyor motor (ours)")
     motor_kv: float = param(
-        2.0, unit="N m s/rad", lo=0.0, hi=1e4, lo_open=True, doc="velocity-servo gain: torque = kv (w_target - w), clamped"
+        20.0, unit="N m s/rad", lo=0.0, hi=1e4, lo_open=True, doc="velocity-servo gain: torque = kv (w_target - w), clamped (ours)"
     )
     joint_damping: float = param(0.001, unit="N m s/rad", lo=0.0, hi=100.0, doc="bearing friction of each rotor hinge")
 
