@@ -46,3 +46,21 @@ def test_registry_modules_are_importable_only_by_name():
                         "print([m for m in sys.modules if m.startswith(('graindrill.grain','graindrill.coupling','warp','rerun'))])"],
                        capture_output=True, text=True, timeout=60)
     assert r.stdout.strip() == "[]", r.stdout + r.stderr
+
+
+def test_grain_scene_loads_only_its_effects(tmp_path):
+    """A grain scene loads the grain engine, and still none of the effects it did not ask for."""
+    import os
+
+    os.environ["GRAINDRILL_CACHE"] = str(tmp_path / "cache")
+    try:
+        res = run_probe(tmp_path, "run", "default", "--set", "duration=0.002", "--set", "grain.diameter=0.045",
+                        "--set", "grain.size=[0.4, 0.4]", "--set", "grain.height=0.85", "--out", str(tmp_path / "o"), "--quiet")
+    finally:
+        del os.environ["GRAINDRILL_CACHE"]
+    assert res["rc"] == 0
+    loaded = set(res["loaded"])
+    assert "graindrill.coupling.effect" in loaded and "graindrill.grain.solver" in loaded and "warp" in loaded
+    for absent in ("mujoco_warp", "rerun", "dm_control", "graindrill.recording", "graindrill.sensors", "graindrill.rft",
+                   "graindrill.coupling.conveyor"):
+        assert absent not in loaded, absent

@@ -45,7 +45,10 @@ def _scene_reference(args: argparse.Namespace) -> int:
     from graindrill.scene import Scene
     from graindrill.schedule import Schedule
 
-    rows = describe(Scene) + [("rotors.<rotor>." + r[0], *r[1:]) for r in describe(Schedule)]
+    from graindrill.coupling.effect import GrainConfig
+
+    rows = [r for r in describe(Scene) if r[0] != "grain"] + [("rotors.<rotor>." + r[0], *r[1:]) for r in describe(Schedule)]
+    rows += [("grain." + r[0], *r[1:]) for r in describe(GrainConfig)]
     print("| key | default | unit | allowed | meaning |")
     print("| --- | --- | --- | --- | --- |")
     for key, default, unit, allowed, doc in rows:

@@ -43,6 +43,10 @@ def allowed_text(f: dataclasses.Field) -> str:
         return "one of " + ", ".join(repr(c) for c in m["choices"])
     lo, hi = m.get("lo"), m.get("hi")
     unit = f" {m['unit']}" if m.get("unit") else ""
+    if isinstance(f.default, bool):
+        return "true or false"
+    if isinstance(f.default, str):
+        return "a string"
     if lo is None and hi is None:
         return "any finite value" + unit
     left = "(" if m.get("lo_open") else "["

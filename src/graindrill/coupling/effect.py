@@ -13,6 +13,7 @@ import dataclasses
 import math
 import sys
 import time
+from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import mujoco
@@ -35,7 +36,10 @@ class GrainConfig:
 
     diameter: float = param(0.006, unit="m", lo=1e-3, hi=0.1, doc="mean grain diameter (spec: 6 mm soybeans)")
     spread: float = param(0.1, lo=0.0, hi=0.5, hi_open=True, doc="diameters uniform in d (1 +- spread)")
-    bin: str = param("cylinder", choices=("box", "cylinder"), doc="bin shape, floor at z = 0, centred on the z axis")
+    bin: str = param("cylinder", choices=("box", "cylinder", "none"),
+                     doc="bin shape, floor at z = 0, centred on the z axis; none: no walls (needs `particles`)")
+    particles: str = param("", doc="npz file of particles used instead of a poured bed: x (N,3) m, radius (N,) m, optional "
+                                   "v, w (N,3), material (N,); or a bed written by `graindrill bed --out`")
     size: tuple[float, float] = param((0.6, 0.6), unit="m", lo=0.01, hi=100.0, doc="box x, y sides; cylinder (diameter, unused)")
     height: float = param(1.0, unit="m", lo=0.01, hi=100.0, doc="fill height of the bed")
     seed: int | None = param(None, lo=0, doc="bed seed (None: the scene's seed)")
@@ -46,7 +50,15 @@ class GrainConfig:
     max_neighbors: int = param(20, lo=4, hi=32, doc="neighbour slots per particle")
     machine_slots: int = param(4, lo=1, hi=16, doc="grain-machine tangential history slots per particle")
     ke_threshold: float = param(1e-10, unit="J", lo=0.0, lo_open=True, doc="bed settled below this mean KE per particle")
+    conveyor_discharge_angle_deg: float | None = param(None, unit="deg", lo=0.0, hi=90.0, lo_open=True, hi_open=True,
+                                                        doc="discharge angle a_t of spec eq. 13 for the conveyor report "
+                                                            "(None: 90 - helix angle - grain-steel friction angle)")
     mesh_segments: int = param(48, lo=12, hi=512, doc="mesh segments per turn/circle of the machine's contact meshes")
+
+
+def solid_parts(solid: Any) -> list[Any]:
+    """The parts of a body the grain can touch (all of them)."""
+    return list(solid.parts)
 
 
 def surface_height(z: np.ndarray, radius: np.ndarray) -> float:
@@ -72,53 +84,64 @@ class DemGrainEffect(Effect):
         cfg = build(GrainConfig, scene.grain, "grain.", None)
         self.cfg = cfg
         device = scene.physics.device
-        bed_params = BedParams(bin=cfg.bin, size=cfg.size, diameter=cfg.diameter, spread=cfg.spread, height=cfg.height,
+        bed_params = BedParams(bin="box" if cfg.bin == "none" else cfg.bin, size=cfg.size,  # "none": walls unused, table only
+                                diameter=cfg.diameter, spread=cfg.spread, height=cfg.height,
                                seed=scene.seed if cfg.seed is None else cfg.seed,
                                shear_modulus=None if cfg.shear_modulus_scale == 1.0 else 3.04e8 * cfg.shear_modulus_scale,
                                dt_safety=cfg.dt_safety, precision=cfg.precision, ke_threshold=cfg.ke_threshold)
         t0 = time.perf_counter()
-        bed = load_or_make_bed(bed_params, device=device, progress=lambda s: print(s, file=sys.stderr))
+        if cfg.particles:
+            bed = load_particles(cfg.particles, bed_params)
+        elif cfg.bin == "none":
+            raise InputError("grain.particles", "", "an npz file of particles when grain.bin = 'none' (no bed is poured without walls)")
+        else:
+            bed = load_or_make_bed(bed_params, device=device, progress=lambda s: print(s, file=sys.stderr))
+        walls = None if cfg.bin == "none" else bed_params.make_bin()
         self.bed_seconds = time.perf_counter() - t0
         self.bed_info = dict(bed.info)
         m = sim.model
         solids = geometry.solids(scene.machine, geometry.MeshResolution(segments=cfg.mesh_segments,
                                                                          blade_segments_per_turn=cfg.mesh_segments))
         self.surface = surface_height(bed.x[:, 2], bed.radius)
+        self.com_local = m.body_ipos.copy()
+        self.root = m.body_rootid.copy()
         self._place_machine(sim, solids, bed)
-        keep = self._outside_machine(sim, solids, bed.x, bed.radius)
-        self.removed = int((~keep).sum())
-        x, r = bed.x[keep], bed.radius[keep]
-        old_to_new = np.full(len(keep), -1, dtype=np.int64)
-        old_to_new[np.flatnonzero(keep)] = np.arange(int(keep.sum()))
-        self.n = len(x)
         table = bed_params.table()
-        self.state = GrainState.from_numpy(x, r, density=table.materials[0].density, v=bed.v[keep], w=bed.w[keep],
-                                           material=bed.material[keep], precision=cfg.precision, device=device)
-        self.state_b = self.state.twin()
         scalar = scalar_type(cfg.precision)
         steel = table.index("steel")
         parts = []
         for body in ("shell", *ROTOR_NAMES):
             bid = sim.body_ids[body]
-            for part in solids[body].parts:
+            for part in solid_parts(solids[body]):
                 parts.append({"vertices": part.vertices, "faces": part.faces, "body": bid, "material": steel})
-        self.contact = MachineContact(parts, m.nbody, bed.material, self.n, scalar, device, slots=cfg.machine_slots)
+        self.contact = MachineContact(parts, m.nbody, bed.material, len(bed.x), scalar, device, slots=cfg.machine_slots)
+        # remove the grain the buried machine occupies (the same mesh query as the contact)
+        full = GrainState.from_numpy(bed.x, bed.radius, density=table.materials[0].density, precision=cfg.precision, device=device)
+        self._upload_bodies(sim, forward=True)
+        keep = self.contact.clear_of_machine(full) & ~self._in_screw_drums(sim, bed.x)
+        del full
+        self.removed = int((~keep).sum())
+        x, r = bed.x[keep], bed.radius[keep]
+        old_to_new = np.full(len(keep), -1, dtype=np.int64)
+        old_to_new[np.flatnonzero(keep)] = np.arange(int(keep.sum()))
+        self.n = len(x)
+        self.state = GrainState.from_numpy(x, r, density=table.materials[0].density, v=bed.v[keep], w=bed.w[keep],
+                                           material=bed.material[keep], precision=cfg.precision, device=device)
+        self.state_b = self.state.twin()
         h = m.opt.timestep
         probe = DemSolver(DemSolver.Config(precision=cfg.precision, device=device, dt=cfg.dt, dt_safety=cfg.dt_safety,
                                            max_neighbors=cfg.max_neighbors, gravity=tuple(scene.physics.gravity)),
-                          table, bed_params.make_bin(), self.state, providers=[self.contact])
+                          table, walls, self.state, providers=[self.contact])
         dt_target = probe.dt
         # an even number of substeps: the result always lands in self.state (a -> b -> a)
         self.substeps = 2 * max(1, int(math.ceil(h / (2.0 * dt_target) - 1e-9)))
         self.dt = h / self.substeps
         self.solver = probe if abs(self.dt - probe.dt) < 1e-15 else DemSolver(
-            dataclasses.replace(probe.config, dt=self.dt), table, bed_params.make_bin(), self.state, providers=[self.contact])
+            dataclasses.replace(probe.config, dt=self.dt), table, walls, self.state, providers=[self.contact])
         hist = _remap_history(bed.history, old_to_new)
         self.solver.import_history(self.state, hist)
         self.solver.request_rebuild()
         self.contact.weight = 1.0 / self.substeps
-        self.com_local = m.body_ipos.copy()
-        self.root = m.body_rootid.copy()
         self._graph = None
         self._warm = False
         self.grain_seconds = 0.0
@@ -150,25 +173,32 @@ class DemGrainEffect(Effect):
                              f"{pose.depth:g} m deep clears the floor")
         sim.set_pose(pos)
 
-    def _outside_machine(self, sim: Simulation, solids: Any, x: np.ndarray, radius: np.ndarray) -> np.ndarray:
-        """Mask of particles that do not overlap any machine part at the initial pose."""
-        mujoco.mj_kinematics(sim.model, sim.data)
-        keep = np.ones(len(x), dtype=bool)
-        for body, solid in solids.items():
-            bid = sim.body_ids[body]
+    def _in_screw_drums(self, sim: Simulation, x: np.ndarray) -> np.ndarray:
+        """Particles inside a screw's sealed drum-and-nose cavity (outside every wall, so the
+        mesh query alone keeps them): inside the drum radius, or the nose profile, of a screw."""
+        p = self.scene.machine
+        lay = geometry.screw_layout(p)
+        inside = np.zeros(len(x), dtype=bool)
+        for name in ROTOR_NAMES[:4]:
+            bid = sim.body_ids[name]
             R = sim.data.xmat[bid].reshape(3, 3)
             local = (x - sim.data.xpos[bid]) @ R
-            lo, hi = solid.bbox
-            near = np.all((local > lo - radius[:, None]) & (local < hi + radius[:, None]), axis=1)
-            idx = np.flatnonzero(near & keep)
-            if len(idx):
-                sd, _ = solid.signed_distance(local[idx])
-                keep[idx[sd < radius[idx]]] = False
-        return keep
+            rad = np.hypot(local[:, 1], local[:, 2])
+            prof = np.where(local[:, 0] <= lay.x_front, p.drum_radius, geometry.nose_radius(p, local[:, 0]))
+            inside |= (local[:, 0] >= lay.x_rear) & (local[:, 0] <= lay.x_tip) & (rad < prof)
+        return inside
 
     # ---- stepping ----
-    def _upload_bodies(self, sim: Simulation) -> None:
-        d = sim.backend.sync_kinematics()
+    def _upload_bodies(self, sim: Simulation, forward: bool = False) -> None:
+        """Copy the bodies' poses and velocities (consistent with qpos, qvel) to the device.
+        ``forward``: from the host model before the backend exists (set-up)."""
+        if forward:
+            d = sim.data
+            mujoco.mj_kinematics(sim.model, d)
+            mujoco.mj_comPos(sim.model, d)
+            mujoco.mj_comVel(sim.model, d)
+        else:
+            d = sim.backend.sync_kinematics()
         cvel = d.cvel  # (nbody, 6): angular, linear at the root subtree's centre of mass
         w = cvel[:, :3]
         v_c = cvel[:, 3:]
@@ -221,6 +251,30 @@ class DemGrainEffect(Effect):
         return {"n_particles": self.n, "grain_dt_s": self.dt, "grain_substeps": self.substeps, "grain_seconds": self.grain_seconds,
                 "bed_seconds": self.bed_seconds, "bed": {k: v for k, v in self.bed_info.items() if isinstance(v, (int, float, str, bool))},
                 "particles_removed_at_machine": self.removed, "bed_surface_m": self.surface}
+
+
+def load_particles(path: str, params: Any) -> Any:
+    """A :class:`~graindrill.grain.bed.Bed` from a particle file (see ``GrainConfig.particles``):
+    a saved bed as it is (history included), or bare arrays (at rest unless ``v``/``w``; no history)."""
+    from graindrill.grain.bed import Bed, load_bed
+
+    file = Path(path)
+    if not file.is_file():
+        raise InputError("grain.particles", path, "an existing .npz file")
+    with np.load(file) as z:
+        if "meta" in z.files:
+            return load_bed(file)
+        if "x" not in z.files or "radius" not in z.files:
+            raise InputError("grain.particles", path, "an npz file with arrays x (N,3) and radius (N,)")
+        x = np.asarray(z["x"], dtype=np.float64).reshape(-1, 3)
+        n = len(x)
+        radius = np.broadcast_to(np.asarray(z["radius"], dtype=np.float64), (n,)).copy()
+        v = np.asarray(z["v"], dtype=np.float64).reshape(n, 3) if "v" in z.files else np.zeros((n, 3))
+        w = np.asarray(z["w"], dtype=np.float64).reshape(n, 3) if "w" in z.files else np.zeros((n, 3))
+        material = np.asarray(z["material"], dtype=np.int32).reshape(n) if "material" in z.files else np.zeros(n, np.int32)
+    empty = {"pairs": np.zeros((0, 2), np.int64), "pair_spring": np.zeros((0, 3)),
+             "walls": np.zeros((0, 2), np.int64), "wall_spring": np.zeros((0, 3))}
+    return Bed(params, x, v, w, radius, material, empty, {"n": n, "source": str(file), "cached": False})
 
 
 def _remap_history(history: dict[str, np.ndarray], old_to_new: np.ndarray) -> dict[str, np.ndarray]:

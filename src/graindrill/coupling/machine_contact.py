@@ -219,7 +219,33 @@ def kernels(scalar: Any) -> SimpleNamespace:
             part_out[k, s] = part_in[o, s]
             spring_out[k, s] = spring_in[o, s]
 
-    return SimpleNamespace(machine_contact=machine_contact, permute_slots=permute_slots, vec3=vec3, quat=quat)
+    @wp.kernel(module="unique")
+    def overlap_mask(
+        x_in: wp.array(dtype=vec3),
+        radius_in: wp.array(dtype=scalar),
+        part_mesh_in: wp.array(dtype=wp.uint64),
+        part_body_in: wp.array(dtype=wp.int32),
+        n_parts: int,
+        body_x0_in: wp.array(dtype=vec3),
+        body_q0_in: wp.array(dtype=quat),
+        clear_out: wp.array(dtype=wp.int32),
+    ):
+        """1 where the particle touches no machine part at the current pose (same query as the contact)."""
+        i = wp.tid()
+        r = radius_in[i]
+        clear = int(1)
+        for p in range(n_parts):
+            b = part_body_in[p]
+            local = wp.quat_rotate_inv(body_q0_in[b], x_in[i] - body_x0_in[b])
+            lf = wp.vec3f(wp.float32(local[0]), wp.float32(local[1]), wp.float32(local[2]))
+            res = wp.mesh_query_point_sign_normal(part_mesh_in[p], lf, wp.float32(1.0e3))
+            if res.result:
+                cp = closest_on_face(part_mesh_in[p], res.face, res.u, res.v, local)
+                if res.sign < wp.float32(0.0) or wp.length(cp - local) < r:
+                    clear = 0
+        clear_out[i] = clear
+
+    return SimpleNamespace(machine_contact=machine_contact, permute_slots=permute_slots, overlap_mask=overlap_mask, vec3=vec3, quat=quat)
 
 
 class BodyPoses:
@@ -312,6 +338,13 @@ class MachineContact:
                   inputs=[new_to_old, self.n_slots, self.slot_part, self.slot_spring, self._scr_part, self._scr_spring])
         wp.copy(self.slot_part, self._scr_part)
         wp.copy(self.slot_spring, self._scr_spring)
+
+    def clear_of_machine(self, state: Any) -> np.ndarray:
+        """Boolean mask (host) of the particles of ``state`` that touch no part at the current poses."""
+        out = wp.zeros(state.n, dtype=wp.int32, device=self.device)
+        wp.launch(self.k.overlap_mask, dim=state.n, device=self.device,
+                  inputs=[state.x, state.radius, self.part_mesh, self.part_body, self.n_parts, self.poses.x0, self.poses.q0, out])
+        return out.numpy().astype(bool)
 
     def take_wrench(self) -> np.ndarray:
         """The accumulated wrench per body, (nbody, 6) force then torque (world, N and N m),

@@ -318,57 +318,75 @@ def export_history(nl: NeighborList, wall_mask: wp.array, wall_spring: wp.array,
     """Tangential springs of touching pairs and walls, keyed by permanent ids (host arrays).
 
     Returns ``pairs`` (M, 2) pids (a < b), ``pair_spring`` (M, 3) as seen from ``a``,
-    ``walls`` (W, 2) (pid, wall index) and ``wall_spring`` (W, 3).
+    ``walls`` (W, 2) (pid, wall index) and ``wall_spring`` (W, 3). Vectorised (no Python
+    loop over particles), so million-particle beds export in seconds.
     """
-    cnt, nb, mk, sp = nl.count.numpy(), nl.nbr.numpy(), nl.mask.numpy(), nl.spring.numpy().astype(np.float64)
-    pids = pid.numpy()
-    pairs, springs = [], []
-    for i in range(nl.n):
-        for s in range(cnt[i]):
-            j = nb[s, i]
-            if (int(mk[i]) >> s) & 1 and pids[i] < pids[j]:
-                pairs.append((pids[i], pids[j]))
-                springs.append(sp[s, i] if i < j else -sp[s, i])
-    wm, ws = wall_mask.numpy(), wall_spring.numpy().astype(np.float64)
-    walls, wsp = [], []
-    for i in range(nl.n):
-        for k in range(ws.shape[0]):
-            if (int(wm[i]) >> k) & 1:
-                walls.append((pids[i], k))
-                wsp.append(ws[k, i])
+    cnt, nb, mk = nl.count.numpy(), nl.nbr.numpy(), nl.mask.numpy().view(np.uint32).astype(np.int64)
+    sp = nl.spring.numpy().astype(np.float64)
+    pids = pid.numpy().astype(np.int64)
+    n = nl.n
+    slot = np.arange(nb.shape[0])[:, None]
+    i = np.broadcast_to(np.arange(n)[None, :], (nb.shape[0], n))
+    j = nb[:, :n].astype(np.int64)
+    valid = (slot < cnt[None, :n]) & (((mk[None, :n] >> slot) & 1) == 1)
+    jj = np.where(valid, j, 0)
+    sel = valid & (pids[i] < pids[jj])
+    si, sj = i[sel], jj[sel]
+    springs = sp[:, :n][sel]
+    springs = np.where((si < sj)[:, None], springs, -springs)
+    wm = wall_mask.numpy().view(np.uint32).astype(np.int64)[:n]
+    ws = wall_spring.numpy().astype(np.float64)
+    k = np.arange(ws.shape[0])[:, None]
+    wsel = ((wm[None, :] >> k) & 1) == 1
+    wi = np.broadcast_to(np.arange(n)[None, :], wsel.shape)[wsel]
+    wk = np.broadcast_to(k, wsel.shape)[wsel]
     return {
-        "pairs": np.array(pairs, dtype=np.int64).reshape(-1, 2),
-        "pair_spring": np.array(springs, dtype=np.float64).reshape(-1, 3),
-        "walls": np.array(walls, dtype=np.int64).reshape(-1, 2),
-        "wall_spring": np.array(wsp, dtype=np.float64).reshape(-1, 3),
+        "pairs": np.stack([pids[si], pids[sj]], axis=1).reshape(-1, 2),
+        "pair_spring": springs.reshape(-1, 3),
+        "walls": np.stack([pids[wi], wk], axis=1).reshape(-1, 2),
+        "wall_spring": ws[:, :n][wsel].reshape(-1, 3),
     }
 
 
 def import_history(nl: NeighborList, wall_mask: wp.array, wall_spring: wp.array, pid: wp.array, h: dict[str, np.ndarray]) -> None:
-    """Load springs saved by :func:`export_history`; the next rebuild carries them over by id."""
+    """Load springs saved by :func:`export_history`; the next rebuild carries them over by id.
+
+    Each pair goes into the next free slot of both particles (in pair order); pairs past a
+    particle's capacity are dropped (the rebuild then starts them with a zero spring)."""
     pids = pid.numpy()
+    n = nl.n
     index = np.empty(len(pids), dtype=np.int64)
     index[pids] = np.arange(len(pids))
     cap = nl.capacity
-    cnt = np.zeros(nl.n, dtype=np.int32)
-    nb = np.zeros((cap, max(nl.n, 1)), dtype=np.int32)
-    mk = np.zeros(nl.n, dtype=np.int64)
-    sp = np.zeros((cap, max(nl.n, 1), 3), dtype=np.float64)
-    for (pa, pb), spring in zip(h["pairs"], h["pair_spring"]):
-        ia, ib = index[pa], index[pb]
-        canon = spring if ia < ib else -spring
-        for i, j in ((ia, ib), (ib, ia)):
-            if cnt[i] < cap:
-                nb[cnt[i], i] = j
-                sp[cnt[i], i] = canon
-                mk[i] |= 1 << int(cnt[i])
-                cnt[i] += 1
-    wm = np.zeros(nl.n, dtype=np.int64)
+    pairs = np.asarray(h["pairs"], dtype=np.int64).reshape(-1, 2)
+    spring = np.asarray(h["pair_spring"], dtype=np.float64).reshape(-1, 3)
+    ia, ib = index[pairs[:, 0]], index[pairs[:, 1]]
+    canon = np.where((ia < ib)[:, None], spring, -spring)
+    own = np.concatenate([ia, ib])
+    other = np.concatenate([ib, ia])
+    spr = np.concatenate([canon, canon])
+    order = np.argsort(own, kind="stable")
+    own, other, spr = own[order], other[order], spr[order]
+    start = np.searchsorted(own, own, side="left")
+    rank = np.arange(len(own)) - start
+    ok = rank < cap
+    own, other, spr, rank = own[ok], other[ok], spr[ok], rank[ok]
+    cnt = np.bincount(own, minlength=n).astype(np.int32)[:n]
+    nb = np.zeros((cap, max(n, 1)), dtype=np.int32)
+    sp = np.zeros((cap, max(n, 1), 3), dtype=np.float64)
+    mk = np.zeros(n, dtype=np.int64)
+    nb[rank, own] = other
+    sp[rank, own] = spr
+    np.bitwise_or.at(mk, own, np.left_shift(1, rank))
+    wm = np.zeros(n, dtype=np.int64)
     ws = np.zeros(wall_spring.shape + (3,), dtype=np.float64)
-    for (p, k), spring in zip(h["walls"], h["wall_spring"]):
-        if k < ws.shape[0]:
-            wm[index[p]] |= 1 << int(k)
-            ws[k, index[p]] = spring
+    walls = np.asarray(h["walls"], dtype=np.int64).reshape(-1, 2)
+    wsp = np.asarray(h["wall_spring"], dtype=np.float64).reshape(-1, 3)
+    keep = walls[:, 1] < ws.shape[0]
+    walls, wsp = walls[keep], wsp[keep]
+    wi = index[walls[:, 0]]
+    np.bitwise_or.at(wm, wi, np.left_shift(1, walls[:, 1]))
+    ws[walls[:, 1], wi] = wsp
     fdt = np.float32 if nl.spring.dtype._wp_scalar_type_ == wp.float32 else np.float64
     nl.count.assign(cnt)
     nl.nbr.assign(nb)

@@ -80,7 +80,7 @@ class MachineParams:
     # --- motors (ours: the paper gives none) ---
     motor_max_speed_rpm: float = param(1000.0, unit="rpm", lo=1.0, hi=10000.0, doc="|speed target| limit of every rotor motor")
     screw_torque_limit: float = param(
-        40.0, unit="N m", lo=0.0, hi=1000.0, lo_open=True, doc="torque limit of each screw motor (ours: above the 10-30 N m grain drag seen in the bed)"
+        40.0, unit="N m", lo=0.0, hi=1000.0, lo_open=True, doc="torque limit of each screw motor (ours; grain drag seen: 10-30 N m)"
     )
     conveyor_torque_limit: float = param(20.0, unit="N m", lo=0.0, hi=1000.0, lo_open=True, doc="torque limit of the conveyor motor (ours)")
     motor_kv: float = param(
