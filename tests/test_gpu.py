@@ -74,3 +74,23 @@ def test_coupled_step_cuda_matches_cpu(tmp_path, monkeypatch):
         sim.backend.sync()
         runs[device] = sim.data.qpos.copy()
     assert np.max(np.abs(runs["cpu"] - runs["cuda"])) < 1e-6
+
+
+@needs_cuda
+def test_mujoco_warp_cuda_matches_c_on_rigid_scene(tmp_path):
+    """Rotors spun up in free fall: MuJoCo-Warp on CUDA against MuJoCo C (tolerances as in
+    tests/test_backends.py)."""
+    from graindrill.outputs import read_timeseries
+    from graindrill.scene import load_scene
+    from graindrill.simulation import Simulation
+
+    cols = {}
+    for backend, device in (("mujoco_c", "cpu"), ("mujoco_warp", "cuda")):
+        scene = load_scene("free_fall", [f'physics.backend="{backend}"', f'physics.device="{device}"', "duration=0.6"])
+        Simulation(scene).run(tmp_path / backend, progress=False)
+        cols[backend] = {k: np.asarray(v) for k, v in read_timeseries(tmp_path / backend / "timeseries.csv").items()}
+    c, w = cols["mujoco_c"], cols["mujoco_warp"]
+    for r in ("screw1", "screw2", "screw3", "screw4", "conveyor"):
+        np.testing.assert_allclose(w[f"{r}_rpm"], c[f"{r}_rpm"], rtol=5e-3, atol=0.5)
+    for k in ("qw", "qx", "qy", "qz"):
+        np.testing.assert_allclose(w[k], c[k], atol=1e-4)

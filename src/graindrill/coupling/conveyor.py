@@ -16,7 +16,8 @@ on the ``dem`` grain effect's particles, after every MuJoCo step, on the device:
 
 Each timeseries row holds the average over the MuJoCo steps since the previous row
 (columns ``conveyor_mass_flow``, ``conveyor_axial_speed``, ``conveyor_holdup``); the
-summary averages over the time the conveyor is driven and sets it against spec eq. 13:
+summary averages over the time the conveyor is driven (the whole run if it never turns)
+and sets it against spec eq. 13:
 ``v_pe = eps w0 R``, ``eps = tan(a_t) tan(eta0) / (tan(a_t) + tan(eta0))`` with ``R`` the
 mean blade radius (where the helix angle ``eta0`` is defined), ``w0`` the drum's measured
 mean speed and ``a_t`` the discharge angle ``grain.conveyor_discharge_angle_deg`` (default:
@@ -26,8 +27,6 @@ force tilted from the blade normal by the friction angle); the full-groove flow 
 ``rho_bulk`` the particle density times 0.6, and ``eq13_flow_at_fill`` scales it by the
 measured holdup (``holdup / L * v_pe``).
 """
-
-from __future__ import annotations
 
 import functools
 import math
@@ -118,14 +117,18 @@ class ConveyorEffect(Effect):
     name = "conveyor"
     columns = ("conveyor_mass_flow", "conveyor_axial_speed", "conveyor_holdup")
 
-    def __init__(self, scene: Scene, sim: Simulation) -> None:
+    def __init__(self, scene: "Scene", sim: "Simulation") -> None:
         super().__init__(scene, sim)
         if scene.effects.grain != "dem":
             raise InputError("effects.conveyor", True, "false unless effects.grain is 'dem' (the flow is measured on DEM particles)")
         self.params = scene.machine
         self.shell = sim.body_ids["shell"]
         self.h = sim.model.opt.timestep
+        # summary period: from the drum's first non-zero target on (the whole run if it never turns)
         self.drive_t = scene.rotors.schedule("conveyor").first_drive_time()
+        self.driven = math.isfinite(self.drive_t)
+        if not self.driven:
+            self.drive_t = 0.0
         self.grain: Any = None  # the grain.dem effect, found at the first step (sim.effects is set once all are built)
         self.acc: Any = None
         self.row_steps = 0       # steps accumulated since the last row
@@ -133,7 +136,7 @@ class ConveyorEffect(Effect):
         self.omega_sum = 0.0     # drum drive speed summed over the driven steps, rad/s
         self.last = dict.fromkeys(self.columns, math.nan)
 
-    def _find_grain(self, sim: Simulation) -> None:
+    def _find_grain(self, sim: "Simulation") -> None:
         from graindrill.coupling.effect import DemGrainEffect
 
         self.grain = next((e for e in sim.effects if isinstance(e, DemGrainEffect)), None)
@@ -142,7 +145,7 @@ class ConveyorEffect(Effect):
         self.k = kernels(self.grain.state.scalar)
         self.acc = wp.zeros(N_ACC, dtype=wp.float64, device=self.grain.state.device)
 
-    def after_step(self, sim: Simulation) -> None:
+    def after_step(self, sim: "Simulation") -> None:
         if self.grain is None:
             self._find_grain(sim)
         g = self.grain
@@ -158,7 +161,7 @@ class ConveyorEffect(Effect):
             self.driven_steps += 1
             self.omega_sum += float(sim.data.qvel[sim.rotor_dof[4]])
 
-    def add_columns(self, sim: Simulation, row: dict[str, float]) -> None:
+    def add_columns(self, sim: "Simulation", row: dict[str, float]) -> None:
         if self.acc is not None and self.row_steps:
             a = self.acc.numpy()[:2].copy()
             self.acc.assign(np.concatenate([[0.0, 0.0], self.acc.numpy()[2:]]))
@@ -186,7 +189,7 @@ class ConveyorEffect(Effect):
         bulk = SOYBEAN.density * BULK_PACKING
         return {"conveyor": {
             "mass_flow_kgps": flow, "holdup_kg": holdup, "axial_speed_mps": a[2] / a[3] if n and a[3] > 0 else math.nan,
-            "driven_time_s": n * self.h, "drum_speed_radps": w0, "discharge_angle_deg": a_t, "eq13_eps": eps,
+            "period_s": n * self.h, "drum_driven": self.driven, "drum_speed_radps": w0, "discharge_angle_deg": a_t, "eq13_eps": eps,
             "eq13_radius_m": r_mean, "eq13_speed_mps": v_pe, "groove_area_m2": area, "bulk_density_kgpm3": bulk,
             "eq13_flow_full_kgps": bulk * area * v_pe, "fill": holdup / (bulk * area * length),
             "eq13_flow_at_fill_kgps": holdup / length * v_pe}}

@@ -85,7 +85,7 @@ class DemGrainEffect(Effect):
         self.cfg = cfg
         device = scene.physics.device
         bed_params = BedParams(bin="box" if cfg.bin == "none" else cfg.bin, size=cfg.size,  # "none": walls unused, table only
-                                diameter=cfg.diameter, spread=cfg.spread, height=cfg.height,
+                               diameter=cfg.diameter, spread=cfg.spread, height=cfg.height,
                                seed=scene.seed if cfg.seed is None else cfg.seed,
                                shear_modulus=None if cfg.shear_modulus_scale == 1.0 else 3.04e8 * cfg.shear_modulus_scale,
                                dt_safety=cfg.dt_safety, precision=cfg.precision, ke_threshold=cfg.ke_threshold)
@@ -204,7 +204,7 @@ class DemGrainEffect(Effect):
         v_c = cvel[:, 3:]
         arm = d.xpos - d.subtree_com[self.root]
         v = v_c + np.cross(w, arm)
-        self.contact.poses.set_numpy(d.xpos, d.xquat, v, w, self.com_local)
+        self.contact.set_poses(d.xpos, d.xquat, v, w, self.com_local, sim.model.opt.timestep)
 
     def _substeps(self) -> None:
         a, b = self.state, self.state_b

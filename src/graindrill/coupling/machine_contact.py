@@ -78,6 +78,102 @@ def closest_on_face(mesh: wp.uint64, face: int, u: wp.float32, v: wp.float32, p:
     return a * type(p[0])(u) + b * type(p[0])(v) + c * type(p[0])(w)
 
 
+@wp.func
+def segment_distance(x: Any, a: Any, b: Any):
+    """Distance from ``x`` to the segment ``a``-``b``."""
+    ab = b - a
+    den = wp.dot(ab, ab)
+    t = type(den)(0.0)
+    if den > type(den)(0.0):
+        t = wp.clamp(wp.dot(x - a, ab) / den, type(den)(0.0), type(den)(1.0))
+    return wp.length(x - (a + ab * t))
+
+
+@wp.func
+def part_contact(
+    i: int,
+    p: int,
+    b: int,
+    xi: Any,
+    r: Any,
+    local: Any,
+    q: Any,
+    X: Any,
+    wb: Any,
+    vi: Any,
+    wi: Any,
+    mi: Any,
+    pp: Any,
+    mesh: wp.uint64,
+    lo: wp.vec3f,
+    hi: wp.vec3f,
+    vb: Any,
+    com_local: Any,
+    dt: Any,
+    weight: Any,
+    clamp: int,
+    n_slots: int,
+    slot_part: wp.array2d(dtype=wp.int32),
+    slot_spring: Any,
+    body_force_out: Any,
+    body_torque_out: Any,
+    flags_out: wp.array(dtype=wp.int32),
+):
+    """Contact of particle ``i`` (centre ``xi``, radius ``r``; ``local`` in the body frame)
+    with part ``p`` of body ``b`` at pose (``q``, ``X``), angular velocity ``wb``, origin
+    velocity ``vb``. Updates the particle's history slot of this part and the body's wrench
+    accumulators; returns (hit, force on i, torque on i about its centre, rolling magnitude)."""
+    zero = type(r)(0.0)
+    z3 = type(xi)(zero, zero, zero)
+    rf = wp.float32(r)
+    lf = wp.vec3f(wp.float32(local[0]), wp.float32(local[1]), wp.float32(local[2]))
+    if lf[0] < lo[0] - rf or lf[1] < lo[1] - rf or lf[2] < lo[2] - rf:
+        return int(0), z3, z3, zero
+    if lf[0] > hi[0] + rf or lf[1] > hi[1] + rf or lf[2] > hi[2] + rf:
+        return int(0), z3, z3, zero
+    res = wp.mesh_query_point_sign_normal(mesh, lf, wp.float32(2.0) * rf)
+    if not res.result:
+        return int(0), z3, z3, zero
+    cp = closest_on_face(mesh, res.face, res.u, res.v, local)
+    diff = cp - local
+    d = wp.length(diff)
+    inside = res.sign < wp.float32(0.0)
+    if (not inside) and d >= r:
+        return int(0), z3, z3, zero
+    n_local = z3
+    if d > type(r)(1.0e-12):
+        n_local = diff / d
+    else:
+        n_local = -to_precision(wp.mesh_eval_face_normal(mesh, res.face), xi)
+    delta = r - d
+    if inside:
+        n_local = -n_local
+        delta = r + d
+        if d > r:
+            wp.atomic_add(flags_out, FLAG_DEEP, 1)
+    n = wp.quat_rotate(q, n_local)
+    c = X + wp.quat_rotate(q, cp)
+    arm = c - xi
+    v_rel = vi + wp.cross(wi, arm) - (vb + wp.cross(wb, c - X))
+    slot, free = find_slot(slot_part, i, p, n_slots)
+    spring = z3
+    if slot >= 0:
+        spring = slot_spring[i, slot]
+    elif free >= 0:
+        slot = free
+        slot_part[i, slot] = p
+    else:
+        wp.atomic_add(flags_out, FLAG_SLOT_OVERFLOW, 1)
+    f, spring_new, fn = contact.hertz_mindlin(n, delta, v_rel, spring, dt, pp[0], pp[1], r, mi, pp[2], pp[3], clamp)
+    if slot >= 0:
+        slot_spring[i, slot] = spring_new
+    com = X + wp.quat_rotate(q, com_local)
+    wp.atomic_add(body_force_out, b, -f * weight)
+    wp.atomic_add(body_torque_out, b, wp.cross(c - com, -f) * weight)
+    wp.atomic_add(flags_out, FLAG_CONTACTS, 1)
+    return int(1), f, wp.cross(arm, f), contact.rolling_magnitude(pp[4], fn, wp.length(arm))
+
+
 @functools.cache
 def kernels(scalar: Any) -> SimpleNamespace:
     """The coupling kernels for one scalar type (float32 or float64)."""
@@ -100,7 +196,12 @@ def kernels(scalar: Any) -> SimpleNamespace:
         part_mat_in: wp.array(dtype=wp.int32),
         part_lo_in: wp.array(dtype=wp.vec3f),
         part_hi_in: wp.array(dtype=wp.vec3f),
-        n_parts: int,
+        cbody_in: wp.array(dtype=wp.int32),
+        cbody_first_in: wp.array(dtype=wp.int32),
+        cap_a_in: wp.array(dtype=vec3),
+        cap_b_in: wp.array(dtype=vec3),
+        cap_r_in: wp.array(dtype=scalar),
+        n_cbodies: int,
         body_x0_in: wp.array(dtype=vec3),
         body_q0_in: wp.array(dtype=quat),
         body_v_in: wp.array(dtype=vec3),
@@ -124,13 +225,15 @@ def kernels(scalar: Any) -> SimpleNamespace:
         zero = scalar(0.0)
         xi = x_in[i]
         r = radius_in[i]
-        rf = wp.float32(r)
         f_acc = vec3(zero, zero, zero)
         t_acc = vec3(zero, zero, zero)
         roll = zero
         touched = int(0)
-        for p in range(n_parts):
-            b = part_body_in[p]
+        for k in range(n_cbodies):
+            # cheap reject: the body's swept bounding capsule for this MuJoCo step (world frame)
+            if segment_distance(xi, cap_a_in[k], cap_b_in[k]) > cap_r_in[k] + r:
+                continue
+            b = cbody_in[k]
             wb = body_w_in[b]
             ang = wp.length(wb) * tau
             q = body_q0_in[b]
@@ -138,61 +241,16 @@ def kernels(scalar: Any) -> SimpleNamespace:
                 q = wp.mul(wp.quat_from_axis_angle(wp.normalize(wb), ang), q)
             X = body_x0_in[b] + body_v_in[b] * tau
             local = wp.quat_rotate_inv(q, xi - X)
-            lf = wp.vec3f(wp.float32(local[0]), wp.float32(local[1]), wp.float32(local[2]))
-            lo = part_lo_in[p]
-            hi = part_hi_in[p]
-            if lf[0] < lo[0] - rf or lf[1] < lo[1] - rf or lf[2] < lo[2] - rf:
-                continue
-            if lf[0] > hi[0] + rf or lf[1] > hi[1] + rf or lf[2] > hi[2] + rf:
-                continue
-            mesh = part_mesh_in[p]
-            res = wp.mesh_query_point_sign_normal(mesh, lf, wp.float32(2.0) * rf)
-            if not res.result:
-                continue
-            cp = closest_on_face(mesh, res.face, res.u, res.v, local)
-            diff = cp - local
-            d = wp.length(diff)
-            inside = res.sign < wp.float32(0.0)
-            if (not inside) and d >= r:
-                continue
-            n_local = vec3(zero, zero, zero)
-            if d > scalar(1.0e-12):
-                n_local = diff / d
-            else:
-                fn_f = wp.mesh_eval_face_normal(mesh, res.face)
-                n_local = -vec3(scalar(fn_f[0]), scalar(fn_f[1]), scalar(fn_f[2]))
-            delta = r - d
-            if inside:
-                n_local = -n_local
-                delta = r + d
-                if d > r:
-                    wp.atomic_add(flags_out, FLAG_DEEP, 1)
-            n = wp.quat_rotate(q, n_local)
-            c = X + wp.quat_rotate(q, cp)
-            arm = c - xi
-            v_rel = v_in[i] + wp.cross(w_in[i], arm) - (body_v_in[b] + wp.cross(wb, c - X))
-            # tangential history slot of this part
-            slot, free = find_slot(slot_part, i, p, n_slots)
-            spring = vec3(zero, zero, zero)
-            if slot >= 0:
-                spring = slot_spring[i, slot]
-            elif free >= 0:
-                slot = free
-                slot_part[i, slot] = p
-            else:
-                wp.atomic_add(flags_out, FLAG_SLOT_OVERFLOW, 1)
-            pp = pairs_in[material_in[i] * n_mat + part_mat_in[p]]
-            f, spring_new, fn = contact.hertz_mindlin(n, delta, v_rel, spring, dt, pp[0], pp[1], r, mass_in[i], pp[2], pp[3], clamp)
-            if slot >= 0:
-                slot_spring[i, slot] = spring_new
-            f_acc = f_acc + f
-            t_acc = t_acc + wp.cross(arm, f)
-            roll = roll + contact.rolling_magnitude(pp[4], fn, wp.length(arm))
-            com = X + wp.quat_rotate(q, body_com_in[b])
-            wp.atomic_add(body_force_out, b, -f * weight)
-            wp.atomic_add(body_torque_out, b, wp.cross(c - com, -f) * weight)
-            wp.atomic_add(flags_out, FLAG_CONTACTS, 1)
-            touched = touched | (1 << p)
+            for p in range(cbody_first_in[k], cbody_first_in[k + 1]):
+                hit, f, tq, rl = part_contact(
+                    i, p, b, xi, r, local, q, X, wb, v_in[i], w_in[i], mass_in[i], pairs_in[material_in[i] * n_mat + part_mat_in[p]],
+                    part_mesh_in[p], part_lo_in[p], part_hi_in[p], body_v_in[b], body_com_in[b], dt, weight, clamp, n_slots,
+                    slot_part, slot_spring, body_force_out, body_torque_out, flags_out)
+                if hit != 0:
+                    f_acc = f_acc + f
+                    t_acc = t_acc + tq
+                    roll = roll + rl
+                    touched = touched | (1 << p)
         # forget parts no longer touched
         for s in range(n_slots):
             sp = slot_part[i, s]
@@ -300,12 +358,28 @@ class MachineContact:
             hi.append(v.max(axis=0))
         self.n_parts = len(parts)
         self.part_body_np = np.array([p["body"] for p in parts], dtype=np.int32)
+        if np.any(np.diff(self.part_body_np) < 0):
+            raise ValueError("parts must be grouped by body, in increasing body id")
+        cb, first = np.unique(self.part_body_np, return_index=True)
+        self.cbody_np = cb.astype(np.int32)
+        self.cbody_first = np.append(first, self.n_parts).astype(np.int32)
+        # each body's bounding capsule in its own frame: the x extent and the largest radius
+        self.cap_local = []
+        for k in range(len(cb)):
+            v = np.concatenate([np.asarray(parts[j]["vertices"]) for j in range(first[k], self.cbody_first[k + 1])])
+            self.cap_local.append((v[:, 0].min(), v[:, 0].max(), float(np.hypot(v[:, 1], v[:, 2]).max())))
         self.part_mesh = wp.array(np.array([m.id for m in self.meshes], dtype=np.uint64), dtype=wp.uint64, **z)
         self.part_body = wp.array(self.part_body_np, dtype=wp.int32, **z)
         self.part_mat = wp.array(np.array([p["material"] for p in parts], dtype=np.int32), dtype=wp.int32, **z)
         self.part_lo = wp.array(np.array(lo), dtype=wp.vec3f, **z)
         self.part_hi = wp.array(np.array(hi), dtype=wp.vec3f, **z)
         self.poses = BodyPoses(nbody, scalar, device)
+        self.cbody = wp.array(self.cbody_np, dtype=wp.int32, **z)
+        self.cbody_first_w = wp.array(self.cbody_first, dtype=wp.int32, **z)
+        self.cap_a = wp.zeros(len(cb), dtype=self.k.vec3, **z)
+        self.cap_b = wp.zeros(len(cb), dtype=self.k.vec3, **z)
+        self.cap_r = wp.full(len(cb), 1e30, dtype=scalar, **z)  # no reject until set_poses
+        self.horizon = 0.0  # time the poses are carried over (one MuJoCo step), s
         self.n_slots = slots
         n = max(n_particles, 1)
         self.slot_part = wp.full((n, slots), -1, dtype=wp.int32, **z)
@@ -326,7 +400,8 @@ class MachineContact:
             return
         wp.launch(self.k.machine_contact, dim=state.n, device=self.device, inputs=[
             state.x, state.v, state.w, state.radius, state.mass, state.material, solver.pairs, solver.table.n,
-            self.part_mesh, self.part_body, self.part_mat, self.part_lo, self.part_hi, self.n_parts,
+            self.part_mesh, self.part_body, self.part_mat, self.part_lo, self.part_hi,
+            self.cbody, self.cbody_first_w, self.cap_a, self.cap_b, self.cap_r, len(self.cbody_np),
             self.poses.x0, self.poses.q0, self.poses.v, self.poses.w, self.poses.com,
             self.scalar(self.tau), self.scalar(dt), self.scalar(self.weight), self.clamp, self.n_slots,
             self.slot_part, self.slot_spring,
@@ -338,6 +413,26 @@ class MachineContact:
                   inputs=[new_to_old, self.n_slots, self.slot_part, self.slot_spring, self._scr_part, self._scr_spring])
         wp.copy(self.slot_part, self._scr_part)
         wp.copy(self.slot_spring, self._scr_spring)
+
+    def set_poses(self, x0: np.ndarray, q0_wxyz: np.ndarray, v: np.ndarray, w: np.ndarray, com: np.ndarray, horizon: float) -> None:
+        """Bodies' state at the start of a MuJoCo step (see :class:`BodyPoses`), and each
+        body's bounding capsule swept over ``horizon`` seconds (world frame)."""
+        self.poses.set_numpy(x0, q0_wxyz, v, w, com)
+        self.horizon = horizon
+        a, bb, rr = [], [], []
+        for k, b in enumerate(self.cbody_np):
+            x_lo, x_hi, rad = self.cap_local[k]
+            qw, qx, qy, qz = q0_wxyz[b] / np.linalg.norm(q0_wxyz[b])
+            axis = np.array([1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy)])
+            a.append(x0[b] + axis * x_lo)
+            bb.append(x0[b] + axis * x_hi)
+            reach = max(abs(x_lo), abs(x_hi), rad) * 1.5
+            sweep = (np.linalg.norm(v[b]) + np.linalg.norm(w[b]) * reach) * horizon
+            rr.append(rad + sweep + 1e-6)
+        f = self.poses._np
+        self.cap_a.assign(np.array(a, dtype=f))
+        self.cap_b.assign(np.array(bb, dtype=f))
+        self.cap_r.assign(np.array(rr, dtype=f))
 
     def clear_of_machine(self, state: Any) -> np.ndarray:
         """Boolean mask (host) of the particles of ``state`` that touch no part at the current poses."""
