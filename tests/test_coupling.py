@@ -106,11 +106,11 @@ def test_kernel_closest_point_matches_brute_force(precision):
     within a quarter of the wall from the surface on the inside: at mid-wall of a thin
     wall both faces are equidistant and either is a right answer), 0.5 mm jitter, only where
     grain can be (not in the screws' sealed cavities). Measured (float64): overlap vs mesh
-    <= 2e-8 m, direction <= 0.003 deg (|sd| > 0.1 mm), no missed or ghost contact; vs exact:
+    <= 1.3e-8 m, direction <= 0.035 deg (|sd| > 0.1 mm), no missed or ghost contact; vs exact:
     overlap within the chord error (shell 1.33e-4 m, drum 7.5e-5, nose 1.1e-4, core 6.4e-5 at
     48 segments), direction (centres outside the solid) within 1 sector angle + 1 arc step
-    + asin(2 chord / distance). float32 state: overlap vs
-    mesh <= 1e-7 m (a 0.5 m coordinate in float32 is good to 3e-8 m)."""
+    + asin(2 chord / distance) (measured <= 3.9 deg). float32 state: overlap vs mesh
+    <= 8.2e-8 m (a 0.5 m coordinate in float32 is good to 3e-8 m)."""
     from graindrill.coupling.machine_contact import MachineContact
     from graindrill.grain.bed import BedParams
     from graindrill.grain.solver import DemSolver
@@ -376,10 +376,12 @@ def test_conveyor_carries_grain_front_to_rear(tmp_path, monkeypatch):
     """Zero gravity, free machine, ~400 particles (d = 10 mm, random 0.1 m/s) in the grooves
     of the middle 0.2 m of the bore; the drum alone at 420 rpm for 0.1 s.
 
-    Measured: mass flow 0.26 kg/s front to rear at a hold-up of 0.27 kg (7 % of the groove
+    Measured: mass flow 0.29 kg/s front to rear at a hold-up of 0.30 kg (8 % of the groove
     volume at bulk density), mean axial speed 0.68 m/s; eq. 13 (a_t = 90 - 30 - 16.7 =
-    43.3 deg, eps = 0.358, R = 42.5 mm) gives v_pe = 0.66 m/s, 0.25 kg/s at that fill
-    (3.5 kg/s for full grooves). Asserted: flow > 0 and within a factor 3 of eq. 13 at the
+    43.3 deg, eps = 0.358, R = 42.5 mm, measured mean drum speed 43.5 rad/s) gives
+    v_pe = 0.66 m/s, 0.28 kg/s at that fill (3.5 kg/s for full grooves); the particles'
+    own rear displacement gives 0.0291 kg / L against the flow integral 0.0291; drum stopped:
+    -0.0011 kg/s (the random initial velocities). Asserted: flow > 0 and within a factor 3 of eq. 13 at the
     measured fill (the order-of-magnitude check asked for, tightened), the time integral of
     the flow equals the particles' mass-weighted rear displacement / L within 5 %, and with
     the drum stopped |flow| < 3 % of the driven flow."""
@@ -441,9 +443,9 @@ def buried(grain_cache, tmp_path_factory):
 
 def test_forward_screws_advance_beyond_settling(buried):
     """Screws at 300 rpm from 0.05 s against the passive run (screws held at 0): by 0.3 s the
-    driven machine is ahead by more than 5 mm. Both sink ~11 mm at first (the machine drops
+    driven machine is ahead by more than 5 mm. Both sink ~10 mm at first (the machine drops
     into the space of the grain removed where it was placed); the passive one then stays
-    put. Measured: forward 21 mm, passive 11 mm."""
+    put. Measured: forward 20.7 mm, passive 9.9 mm."""
     fwd = buried.disp("forward", T_END, rpm=300.0)
     pas = buried.disp("passive", T_END, rpm=0.0)
     print(f"displacement at {T_END} s: forward {fwd * 1e3:.1f} mm, passive {pas * 1e3:.1f} mm")
@@ -453,8 +455,8 @@ def test_forward_screws_advance_beyond_settling(buried):
 def test_reversed_screws_back_out(buried):
     """Screws at -300 rpm: the machine climbs back out (against gravity, towards the free
     surface). Decided on the displacement from the drive start to the end: negative by more
-    than 10 mm, and below the passive run by more than 10 mm. Measured: -59 mm at 0.3 s
-    (-69 mm since the drive started), passive +11 mm."""
+    than 10 mm, and below the passive run by more than 10 mm. Measured: -62.2 mm at 0.3 s
+    (-70 mm since the drive started, 0.28 m/s), passive +9.9 mm."""
     rev_end = buried.disp("reverse", T_END, rpm=-300.0)
     rev_start = buried.disp("reverse", T_START, rpm=-300.0)
     pas = buried.disp("passive", T_END, rpm=0.0)
@@ -464,25 +466,26 @@ def test_reversed_screws_back_out(buried):
 
 
 def test_stopped_screws_stop_advancing(buried):
-    """Screws at 300 rpm from 0.05 s to 0.15 s, then stopped: over the last 0.1 s (from
-    0.2 s, after the motors have braked) the machine moves less than 1.5 mm, like the passive
-    run over the same window (< 1 mm), while the still-driven run advances more than 3 mm
-    there. Measured: stopped X mm, passive X mm, driven X mm."""
-    sched = {"kind": "steps", "times": [T_START, 0.15], "values": [300.0, 0.0]}
+    """Screws at 300 rpm from 0.05 s to 0.12 s, then stopped: over the last 0.1 s (from
+    0.2 s; right after the stop the machine springs back ~2 mm as the grain wound up by the
+    braked screws relaxes, then comes to rest) it moves less than 1 mm, like the passive run
+    over the same window (< 1 mm), while the still-driven run advances more than 3 mm there.
+    Measured: stopped -0.20 mm, passive -0.01 mm, driven 3.6 mm."""
+    sched = {"kind": "steps", "times": [T_START, 0.12], "values": [300.0, 0.0]}
     stop = buried.disp("stop", T_END, screws=sched) - buried.disp("stop", 0.2, screws=sched)
     pas = buried.disp("passive", T_END, rpm=0.0) - buried.disp("passive", 0.2, rpm=0.0)
     fwd = buried.disp("forward", T_END, rpm=300.0) - buried.disp("forward", 0.2, rpm=300.0)
     print(f"last 0.1 s: stopped {stop * 1e3:.2f} mm, passive {pas * 1e3:.2f} mm, driven {fwd * 1e3:.2f} mm")
     assert abs(pas) < 0.001
-    assert abs(stop) < 0.0015
+    assert abs(stop) < 0.001
     assert fwd > 0.003
 
 
 def test_one_handed_screws_roll_the_shell(buried):
     """All four screws right-handed (``machine.handedness = [1, 1, 1, 1]``): their reaction
     torques about the shell axis add instead of cancelling and the shell rolls. Asserted:
-    |roll| at 0.3 s > 5 deg and > 4 x the alternating-hand run's. Measured: one hand X deg,
-    alternating X deg."""
+    |roll| at 0.3 s > 5 deg and > 4 x the alternating-hand run's. Measured: one hand -10.3 deg,
+    alternating 0.02 deg."""
     one = buried.get("onehand", machine={"handedness": [1, 1, 1, 1]})[1][-1]["roll_deg"]
     alt = buried.get("forward", rpm=300.0)[1][-1]["roll_deg"]
     print(f"roll at {T_END} s: one hand {one:.2f} deg, alternating {alt:.2f} deg")
@@ -495,8 +498,9 @@ def test_no_tunnelling_at_motor_speed_limit(buried):
     5.2 m/s, 1 mm per DEM step): the run completes (the kernel's FLAG_DEEP guard, checked at
     every output row over all the steps since the previous one, never fires), and at the end
     no particle centre is inside a machine part or a screw's sealed cavity (numpy exact
-    signed distance of every body's solid in its final pose). Measured: smallest centre
-    distance to a part X mm (radius 13.5-16.5 mm), largest overlap X of a radius."""
+    signed distance of every body's solid in its final pose). Asserted: every centre outside
+    (distance > 0) and every overlap < 0.5 radius. Measured: smallest centre distance to a
+    part 13.0 mm (radii 13.5-16.5 mm), largest overlap 0.085 of a radius."""
     from graindrill.machine.params import BODY_NAMES
 
     rpm = MachineParams().motor_max_speed_rpm
@@ -529,8 +533,9 @@ def test_no_tunnelling_at_motor_speed_limit(buried):
 
 def test_backends_agree_on_a_coupled_run(buried):
     """The buried scene for 0.1 s (screws from 0.05 s) on MuJoCo C (float64) and MuJoCo-Warp
-    (float32, CPU): displacement within 1 mm, screw speeds within 2 % of 300 rpm, shell
-    orientation within 0.5 deg at every output row. Measured: X mm, X rpm, X deg."""
+    (float32, CPU): displacement within 0.1 mm, screw speeds within 1 rpm, shell orientation
+    within 0.2 deg at every output row (0.01 s apart). Measured: 0.004 mm, 0.03 rpm, 0.021 deg
+    (the machine moves 15.7 mm in that time)."""
     pytest.importorskip("mujoco_warp")
     c = buried.get("c_short", rpm=300.0, duration=0.1)[1]
     w = buried.get("warp_short", rpm=300.0, duration=0.1, backend="mujoco_warp")[1]
@@ -541,6 +546,70 @@ def test_backends_agree_on_a_coupled_run(buried):
              for a, b in zip(c, w))
     print(f"C vs Warp over 0.1 s: displacement {dd * 1e3:.3f} mm, screw speed {dw:.2f} rpm, orientation {dq:.3f} deg; "
           f"final displacement C {c[-1]['displacement'] * 1e3:.2f} mm")
-    assert dd < 0.001
-    assert dw < 6.0
-    assert dq < 0.5
+    assert dd < 1e-4
+    assert dw < 1.0
+    assert dq < 0.2
+
+
+# ----------------------------------------------------------------------------- bigger versions (-m slow)
+
+
+@pytest.mark.slow
+def test_full_machine_forward_vs_passive_slow(grain_cache, tmp_path):
+    """The spec-size machine (4-turn screws, 0.7 m shell, 26 kg) buried 0.06 m deep nose-down
+    in a 0.5 x 0.5 x 0.95 m box of 30 mm grains (G / 100, ~8400 particles), screws 300 rpm
+    from 0.05 s, 0.5 s: ahead of the passive run by more than 20 mm, and still advancing
+    over the last 0.25 s (> 5 mm) while the passive run has stopped (< 1 mm). Measured
+    (about 50 s per run here): forward 56.7 mm, passive 13.5 mm; last 0.25 s: forward
+    +11.8 mm (0.047 m/s, slip 0.94), passive 0.0 mm."""
+    def scene(rpm):
+        return {"name": "full", "duration": 0.5, "pose": {"pitch_deg": -90.0, "depth": 0.06},
+                "rotors": {"screws": {"rpm": rpm, "start": 0.05}}, "physics": {"timestep": 2e-4}, "output": {"interval": 0.01},
+                "effects": {"grain": "dem"},
+                "grain": {"diameter": 0.03, "bin": "box", "size": [0.5, 0.5], "height": 0.95, "shear_modulus_scale": 0.01}}
+
+    runs = {rpm: _run_scene(scene(rpm), str(tmp_path / f"rpm{rpm:g}"))[1] for rpm in (300.0, 0.0)}
+
+    def disp(rpm, t):
+        rows = runs[rpm]
+        return float(np.interp(t, [r["t"] for r in rows], [r["displacement"] for r in rows]))
+
+    print({rpm: (disp(rpm, 0.5), disp(rpm, 0.5) - disp(rpm, 0.25)) for rpm in runs})
+    assert disp(300.0, 0.5) - disp(0.0, 0.5) > 0.020
+    assert disp(300.0, 0.5) - disp(300.0, 0.25) > 0.005
+    assert abs(disp(0.0, 0.5) - disp(0.0, 0.25)) < 0.001
+
+
+@pytest.mark.slow
+def test_momentum_conserved_long_slow(tmp_path, monkeypatch):
+    """The zero-gravity momentum test over 0.5 s (2500 MuJoCo steps, float32 as in
+    production runs), a cloud of 1620 particles: |dP| and |dL| < 1e-5 of their scales."""
+    import graindrill.grain.bed as bedmod
+
+    monkeypatch.setattr(bedmod, "SOYBEAN_SOYBEAN", ContactPair(0.4, 0.2, 0.0))
+    monkeypatch.setattr(bedmod, "SOYBEAN_STEEL", ContactPair(0.5, 0.3, 0.0))
+    monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path))
+    _cloud(tmp_path / "cloud.npz", n_side=(30, 9, 6))
+    from graindrill.scene import scene_from_dict
+    from graindrill.simulation import Simulation
+
+    sim = Simulation(scene_from_dict({
+        "name": "momentum", "duration": 0.5, "rotors": {"screws": {"rpm": 300.0}, "conveyor": {"rpm": 420.0}},
+        "physics": {"timestep": 2e-4, "gravity": [0.0, 0.0, 0.0]}, "effects": {"grain": "dem"},
+        "grain": {"bin": "none", "particles": str(tmp_path / "cloud.npz"), "shear_modulus_scale": 0.01}}))
+    sim.model.opt.integrator = mujoco.mjtIntegrator.mjINT_RK4
+    eff, m = sim.effects[0], sim.model
+    Pm0, Lm0 = _machine_momentum(m, sim.data.qpos, sim.data.qvel)
+    Pg0, Lg0 = _grain_momentum(eff.state)
+    s = eff.state.to_numpy(order="index")
+    p_scale = float(np.sum(s["mass"] * np.linalg.norm(s["v"], axis=1)))
+    l_scale = float(np.sum(s["mass"] * np.linalg.norm(np.cross(s["x"], s["v"]), axis=1))
+                    + np.sum(s["inertia"] * np.linalg.norm(s["w"], axis=1)))
+    for _ in range(2500):
+        sim.step()
+    Pm, Lm = _machine_momentum(m, sim.data.qpos, sim.data.qvel)
+    Pg, Lg = _grain_momentum(eff.state)
+    dp = float(np.linalg.norm(Pm + Pg - Pm0 - Pg0)) / p_scale
+    dl = float(np.linalg.norm(Lm + Lg - Lm0 - Lg0)) / l_scale
+    print(f"n = {eff.n}: |dP|/scale {dp:.2e}, |dL|/scale {dl:.2e}")
+    assert dp < 1e-5 and dl < 1e-5

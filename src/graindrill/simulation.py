@@ -7,6 +7,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import sys
 import time
@@ -139,6 +140,8 @@ class Runner:
         for e in sim.effects:
             cols += list(getattr(e, "columns", ()))
         self.ts = TimeseriesWriter(self.out_dir / "timeseries.csv", cols)
+        # the resolved scene (defaults and --set overrides applied), for provenance
+        write_json_atomic(self.out_dir / "scene.json", dataclasses.asdict(sim.scene))
         self.roll = 0.0
         self.last_twist = 0.0
         self.drive_t = min(s.first_drive_time() for s in sim.schedules[:4])

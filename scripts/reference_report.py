@@ -1,0 +1,57 @@
+"""Table of drilling runs against the paper (spec section 6), from the runs' summary.json files.
+
+    python scripts/reference_report.py out/gpu/reference out/gpu/sweep_180 out/gpu/sweep_240 --md docs/reference.md
+
+Each run directory holds the ``summary.json`` that ``graindrill run`` wrote. The paper's
+values: mean speed 0.0086 / 0.0182 / 0.030 m/s and slip 98 / 96.94 / 95.9 % at 180 / 240 /
+300 rpm; 95 mm of advance in the 3 s of the reference run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+PAPER = {180: (0.0086, 0.98), 240: (0.0182, 0.9694), 300: (0.030, 0.959)}
+PAPER_DISPLACEMENT_300 = 0.095
+
+
+def row(run: Path) -> dict:
+    s = json.loads((run / "summary.json").read_text())
+    cfg = json.loads((run / "scene.json").read_text()) if (run / "scene.json").exists() else {}
+    rpm = cfg.get("rotors", {}).get("screws", {}).get("rpm")
+    return {"run": run.name, "rpm": rpm, **{k: s.get(k) for k in ("displacement_m", "mean_speed_mps", "mean_slip", "wall_s", "sim_s",
+                                                               "n_particles", "device", "complete", "grain_dt_s", "grain_substeps")}}
+
+
+def table(rows: list[dict], card: str) -> str:
+    out = [f"Runs on {card}.", "",
+           "| run | screw rpm | displacement m (paper) | mean speed m/s (paper) | slip (paper) | particles | wall s | simulated s |",
+           "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in rows:
+        rpm = r["rpm"]
+        pv, ps = PAPER.get(int(rpm), (None, None)) if rpm else (None, None)
+        pd = f" ({PAPER_DISPLACEMENT_300})" if rpm == 300 else ""
+        out.append(f"| {r['run']} | {rpm} | {r['displacement_m']:.4f}{pd} | {r['mean_speed_mps']:.4f} ({pv}) | "
+                   f"{r['mean_slip']:.3f} ({ps}) | {r['n_particles']} | {r['wall_s']:.0f} | {r['sim_s']:.2f} |")
+    return "\n".join(out) + "\n"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--card", default="(card not recorded)")
+    ap.add_argument("--md", default=None)
+    args = ap.parse_args(argv)
+    rows = [row(Path(r)) for r in args.runs]
+    text = table(rows, args.card)
+    print(text)
+    if args.md:
+        Path(args.md).write_text(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
