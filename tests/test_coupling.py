@@ -222,20 +222,24 @@ def _cloud(path, n_side=(20, 9, 3), d=0.01, seed=3) -> None:
     np.savez(path, x=x, radius=r, v=v, w=w)
 
 
-@pytest.mark.parametrize("precision,tol", [("float64", 1e-6), ("float32", 1e-5)])
+@pytest.mark.parametrize("precision,tol", [("float64", 1e-7), ("float32", 1e-6)])
 def test_momentum_conserved_zero_gravity(tmp_path, monkeypatch, precision, tol):
     """Zero gravity in both engines, no walls, rotors driven (screws 300, drum 420 rpm from
     rest), 540 particles (d = 10 mm) thrown at screw 1 and the shell: over 0.1 s (500 MuJoCo
-    steps, 4 DEM substeps each) the machine takes up about 70 % of the cloud's momentum, and
+    steps, 4 DEM substeps each) the machine takes up about 80 % of the cloud's momentum, and
     the total linear and angular momentum (about the world origin; grain orbital + spin, all
     MuJoCo bodies) change by less than ``tol`` of the momentum scales (sum m|v| of the grain;
     for L: sum |m x x v| + I|w| of the grain + sum over rotors of I_axis |w_target|).
 
-    Needed for exactness: rolling friction 0 (its couple acts on the particle only) and
-    MuJoCo's RK4 integrator (implicitfast drifts ~1e-5 relative here, from the rotors'
-    gyroscopic terms). Measured: float64 |dP| / scale 2.4e-8, |dL| / scale 3e-7; float32
-    2.5e-8 and 6e-7. The impulse exchanged per MuJoCo step is equal and opposite by
-    construction (the body wrench is the substep mean of the reactions)."""
+    Needed for exactness: rolling friction 0 (its couple acts on the particle only: with the
+    spec's 0.02 |dL| / scale is 5.5e-5 here) and MuJoCo's RK4 integrator (implicitfast, the
+    model's, drifts by itself: |dP| / scale 8e-5, |dL| / scale 2e-4 in this run, all in
+    MuJoCo's own update of the spinning, unbalanced rotors). Measured: float64 |dP| / scale
+    1.2e-8, |dL| / scale 1.0e-8; float32 2.5e-8 and 7.8e-8. The impulse exchanged per
+    MuJoCo step is equal and opposite by construction (the body wrench is the substep mean
+    of the reactions); the angular impulse is only if the body moments are taken about the
+    COM where MuJoCo applies xfrc_applied (mid-step for RK4): about the COM at each substep,
+    as before, this test measured |dL| / scale 2.2e-7 (and 4e-5 over the slow 0.5 s run)."""
     import graindrill.grain.bed as bedmod
 
     monkeypatch.setattr(bedmod, "SOYBEAN_SOYBEAN", ContactPair(0.4, 0.2, 0.0))
@@ -266,7 +270,7 @@ def test_momentum_conserved_zero_gravity(tmp_path, monkeypatch, precision, tol):
     l_scale = float(np.sum(s["mass"] * np.linalg.norm(np.cross(s["x"], s["v"]), axis=1))
                     + np.sum(s["inertia"] * np.linalg.norm(s["w"], axis=1)) + np.dot(i_axis, np.abs(omega)))
     contacts = 0
-    dp = dl = 0.0
+    dp = dl = dlx = 0.0
     for k in range(500):
         sim.step()
         if k % 50 == 49:
@@ -275,9 +279,11 @@ def test_momentum_conserved_zero_gravity(tmp_path, monkeypatch, precision, tol):
             Pg, Lg = _grain_momentum(eff.state)
             dp = max(dp, float(np.linalg.norm(Pm + Pg - Pm0 - Pg0)) / p_scale)
             dl = max(dl, float(np.linalg.norm(Lm + Lg - Lm0 - Lg0)) / l_scale)
+            dlx = max(dlx, abs(float((Lm + Lg - Lm0 - Lg0)[0])) / l_scale)  # about the shell axis (world x)
     transfer = float(np.linalg.norm(Pm - Pm0)) / float(np.linalg.norm(Pg0))
-    print(f"{precision}: n = {eff.n}, contacts sampled {contacts}, machine took {transfer:.2f} of the grain momentum; "
-          f"max |dP|/scale {dp:.2e}, |dL|/scale {dl:.2e} (scales {p_scale:.3g} kg m/s, {l_scale:.3g} kg m2/s)")
+    print(f"{precision}: n = {eff.n}, contacts sampled {contacts}, machine took {transfer:.2f} of the grain "
+          f"momentum; max |dP|/scale {dp:.2e}, |dL|/scale {dl:.2e}, |dL_x|/scale {dlx:.2e} "
+          f"(scales {p_scale:.3g} kg m/s, {l_scale:.3g} kg m2/s)")
     assert eff.n > 200 and contacts > 0
     assert transfer > 0.3  # the coupling is doing real work
     assert dp < tol
@@ -445,7 +451,7 @@ def test_forward_screws_advance_beyond_settling(buried):
     """Screws at 300 rpm from 0.05 s against the passive run (screws held at 0): by 0.3 s the
     driven machine is ahead by more than 5 mm. Both sink ~10 mm at first (the machine drops
     into the space of the grain removed where it was placed); the passive one then stays
-    put. Measured: forward 20.7 mm, passive 9.9 mm."""
+    put. Measured: forward 20.5 mm, passive 9.9 mm."""
     fwd = buried.disp("forward", T_END, rpm=300.0)
     pas = buried.disp("passive", T_END, rpm=0.0)
     print(f"displacement at {T_END} s: forward {fwd * 1e3:.1f} mm, passive {pas * 1e3:.1f} mm")
@@ -455,7 +461,7 @@ def test_forward_screws_advance_beyond_settling(buried):
 def test_reversed_screws_back_out(buried):
     """Screws at -300 rpm: the machine climbs back out (against gravity, towards the free
     surface). Decided on the displacement from the drive start to the end: negative by more
-    than 10 mm, and below the passive run by more than 10 mm. Measured: -62.2 mm at 0.3 s
+    than 10 mm, and below the passive run by more than 10 mm. Measured: -61.9 mm at 0.3 s
     (-70 mm since the drive started, 0.28 m/s), passive +9.9 mm."""
     rev_end = buried.disp("reverse", T_END, rpm=-300.0)
     rev_start = buried.disp("reverse", T_START, rpm=-300.0)
@@ -470,7 +476,7 @@ def test_stopped_screws_stop_advancing(buried):
     0.2 s; right after the stop the machine springs back ~2 mm as the grain wound up by the
     braked screws relaxes, then comes to rest) it moves less than 1 mm, like the passive run
     over the same window (< 1 mm), while the still-driven run advances more than 3 mm there.
-    Measured: stopped -0.20 mm, passive -0.01 mm, driven 3.6 mm."""
+    Measured: stopped -0.21 mm, passive 0.00 mm, driven 3.7 mm."""
     sched = {"kind": "steps", "times": [T_START, 0.12], "values": [300.0, 0.0]}
     stop = buried.disp("stop", T_END, screws=sched) - buried.disp("stop", 0.2, screws=sched)
     pas = buried.disp("passive", T_END, rpm=0.0) - buried.disp("passive", 0.2, rpm=0.0)
@@ -484,8 +490,8 @@ def test_stopped_screws_stop_advancing(buried):
 def test_one_handed_screws_roll_the_shell(buried):
     """All four screws right-handed (``machine.handedness = [1, 1, 1, 1]``): their reaction
     torques about the shell axis add instead of cancelling and the shell rolls. Asserted:
-    |roll| at 0.3 s > 5 deg and > 4 x the alternating-hand run's. Measured: one hand -10.3 deg,
-    alternating 0.02 deg."""
+    |roll| at 0.3 s > 5 deg and > 4 x the alternating-hand run's. Measured: one hand -11.5 deg,
+    alternating 0.56 deg (chaotic: another build gave -10.3 and 0.02)."""
     one = buried.get("onehand", machine={"handedness": [1, 1, 1, 1]})[1][-1]["roll_deg"]
     alt = buried.get("forward", rpm=300.0)[1][-1]["roll_deg"]
     print(f"roll at {T_END} s: one hand {one:.2f} deg, alternating {alt:.2f} deg")
@@ -500,7 +506,7 @@ def test_no_tunnelling_at_motor_speed_limit(buried):
     no particle centre is inside a machine part or a screw's sealed cavity (numpy exact
     signed distance of every body's solid in its final pose). Asserted: every centre outside
     (distance > 0) and every overlap < 0.5 radius. Measured: smallest centre distance to a
-    part 13.0 mm (radii 13.5-16.5 mm), largest overlap 0.085 of a radius."""
+    part 13.3 mm (radii 13.5-16.5 mm), largest overlap 0.077 of a radius."""
     from graindrill.machine.params import BODY_NAMES
 
     rpm = MachineParams().motor_max_speed_rpm
@@ -534,7 +540,7 @@ def test_no_tunnelling_at_motor_speed_limit(buried):
 def test_backends_agree_on_a_coupled_run(buried):
     """The buried scene for 0.1 s (screws from 0.05 s) on MuJoCo C (float64) and MuJoCo-Warp
     (float32, CPU): displacement within 0.1 mm, screw speeds within 1 rpm, shell orientation
-    within 0.2 deg at every output row (0.01 s apart). Measured: 0.004 mm, 0.03 rpm, 0.021 deg
+    within 0.2 deg at every output row (0.01 s apart). Measured: 0.002 mm, 0.05 rpm, 0.026 deg
     (the machine moves 15.7 mm in that time)."""
     pytest.importorskip("mujoco_warp")
     c = buried.get("c_short", rpm=300.0, duration=0.1)[1]
@@ -583,7 +589,9 @@ def test_full_machine_forward_vs_passive_slow(grain_cache, tmp_path):
 @pytest.mark.slow
 def test_momentum_conserved_long_slow(tmp_path, monkeypatch):
     """The zero-gravity momentum test over 0.5 s (2500 MuJoCo steps, float32 as in
-    production runs), a cloud of 1620 particles: |dP| and |dL| < 1e-5 of their scales."""
+    production runs), a cloud of 1620 particles: |dP| and |dL| < 1e-5 of their scales
+    (here the L scale is the grain's alone, 0.14 kg m2/s). Measured: 3.1e-8 and 1.1e-6 (4.1e-5
+    with the body moments about the COM at each substep instead of MuJoCo's point)."""
     import graindrill.grain.bed as bedmod
 
     monkeypatch.setattr(bedmod, "SOYBEAN_SOYBEAN", ContactPair(0.4, 0.2, 0.0))
@@ -611,5 +619,5 @@ def test_momentum_conserved_long_slow(tmp_path, monkeypatch):
     Pg, Lg = _grain_momentum(eff.state)
     dp = float(np.linalg.norm(Pm + Pg - Pm0 - Pg0)) / p_scale
     dl = float(np.linalg.norm(Lm + Lg - Lm0 - Lg0)) / l_scale
-    print(f"n = {eff.n}: |dP|/scale {dp:.2e}, |dL|/scale {dl:.2e}")
+    print(f"n = {eff.n}: |dP|/scale {dp:.2e}, |dL|/scale {dl:.2e} (scales {p_scale:.3g} kg m/s, {l_scale:.3g} kg m2/s)")
     assert dp < 1e-5 and dl < 1e-5

@@ -149,6 +149,7 @@ class Runner:
         self.omega_integral = 0.0
         self.driven_time = 0.0
         self.last_t = 0.0
+        self.drive_rows: list[tuple[float, float, float]] = []
 
     def _row(self) -> dict[str, float]:
         sim = self.sim
@@ -189,10 +190,12 @@ class Runner:
             mean_speed = (disp - self.drive_disp) / self.driven_time
             v_screw = sim.params.lead * (self.omega_integral / self.driven_time) / (2.0 * math.pi)
             mean_slip = 1.0 - mean_speed / v_screw if abs(v_screw) > 1e-12 else math.nan
+        steady_speed, steady_slip = self._steady()
         summary: dict[str, Any] = {
             "scene": sim.scene.name, "complete": complete, "sim_s": sim.time, "wall_s": wall, "steps": sim.steps,
             "device": sim.scene.physics.device, "backend": sim.backend.name, "timestep_s": sim.model.opt.timestep,
             "displacement_m": disp, "mean_speed_mps": mean_speed, "mean_slip": mean_slip,
+            "steady_speed_mps": steady_speed, "steady_slip": steady_slip,
             "drive_start_s": self.drive_t, "n_particles": 0, "effects": effects_mod.selected(sim.scene),
             "lead_m": sim.params.lead, "real_time_factor": sim.time / wall if wall > 0 else math.nan,
         }
@@ -234,6 +237,21 @@ class Runner:
                 self.progress.done()
         return summary
 
+    def _steady(self) -> tuple[float, float]:
+        """Speed (least-squares slope of displacement) and slip over the second half of the
+        driven period, which leaves out the start-up transient."""
+        rows = self.drive_rows
+        if len(rows) < 4:
+            return math.nan, math.nan
+        t = np.array([r[0] for r in rows])
+        half = rows[int(np.searchsorted(t, t[0] + 0.5 * (t[-1] - t[0]))):]
+        if len(half) < 3:
+            return math.nan, math.nan
+        th = np.array([r[0] for r in half])
+        speed = float(np.polyfit(th, [r[1] for r in half], 1)[0])
+        v_screw = self.sim.params.lead * float(np.mean([r[2] for r in half])) / (2.0 * math.pi)
+        return speed, (1.0 - speed / v_screw if abs(v_screw) > 1e-12 else math.nan)
+
     def _accumulate_drive(self, row: dict[str, float]) -> None:
         """Driven-period integrals, sampled at output rows (same on every backend): the
         period starts at the first row at or after the screws' first non-zero target."""
@@ -241,6 +259,7 @@ class Runner:
         if t < self.drive_t - 1e-12:
             return
         omega = float(np.mean([row[f"{r}_rpm"] for r in SCREWS])) * RPM
+        self.drive_rows.append((t, row["displacement"], omega))
         if self.drive_disp is None:
             self.drive_disp = row["displacement"]
         else:

@@ -205,6 +205,10 @@ class DemGrainEffect(Effect):
         arm = d.xpos - d.subtree_com[self.root]
         v = v_c + np.cross(w, arm)
         self.contact.set_poses(d.xpos, d.xquat, v, w, self.com_local, sim.model.opt.timestep)
+        # the backend applies xfrc_applied at the COM of the step's start (Euler family) or, in
+        # effect, mid-step (RK4's stages): take the body moments about the same point
+        rk4 = sim.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+        self.contact.com_tau = 0.5 * sim.model.opt.timestep if rk4 else 0.0
 
     def _substeps(self) -> None:
         a, b = self.state, self.state_b

@@ -14,9 +14,13 @@ source of geometry), held as a ``wp.Mesh``. Per DEM substep, one kernel per part
    with the grain-steel (or grain-conveyor) pair, R* = R_i, m* = m_i (the body is rigid
    and much heavier), the body's contact-point velocity ``v + w x (c - X)``, and a
    tangential spring kept in one of ``slots`` per-particle history slots keyed by part;
-4. adds the reaction ``-F`` and its moment about the body's centre of mass (``xipos`` at
-   ``tau``) into per-body accumulators, weighted by ``dt_sub / h`` so that after the
-   substeps of one MuJoCo step they hold the step's mean wrench (impulse-exact).
+4. adds the reaction ``-F`` and its moment about the body's centre of mass into per-body
+   accumulators, weighted by ``dt_sub / h`` so that after the substeps of one MuJoCo step
+   they hold the step's mean wrench (impulse-exact). The moment is taken about the centre
+   of mass where the backend applies ``xfrc_applied``: the step's start for MuJoCo's
+   Euler-family integrators (``implicitfast``, the model's, on both backends), mid-step
+   for RK4 (``MachineContact.com_tau``, set by the grain effect); any other point leaves
+   an O(h) angular-momentum leak (``(com(tau) - com_ref) x F`` per step).
 
 The constant rolling-resistance couple acts on the particle only (it is dissipative and
 applied implicitly by the integrator); its reaction on the body is not transferred.
@@ -108,7 +112,7 @@ def part_contact(
     lo: wp.vec3f,
     hi: wp.vec3f,
     vb: Any,
-    com_local: Any,
+    com_ref: Any,
     dt: Any,
     weight: Any,
     clamp: int,
@@ -121,7 +125,8 @@ def part_contact(
 ):
     """Contact of particle ``i`` (centre ``xi``, radius ``r``; ``local`` in the body frame)
     with part ``p`` of body ``b`` at pose (``q``, ``X``), angular velocity ``wb``, origin
-    velocity ``vb``. Updates the particle's history slot of this part and the body's wrench
+    velocity ``vb``; ``com_ref`` (world) is the body's centre of mass where the backend applies
+    the wrench. Updates the particle's history slot of this part and the body's wrench
     accumulators; returns (hit, force on i, torque on i about its centre, rolling magnitude)."""
     zero = type(r)(0.0)
     z3 = type(xi)(zero, zero, zero)
@@ -167,9 +172,8 @@ def part_contact(
     f, spring_new, fn = contact.hertz_mindlin(n, delta, v_rel, spring, dt, pp[0], pp[1], r, mi, pp[2], pp[3], clamp)
     if slot >= 0:
         slot_spring[i, slot] = spring_new
-    com = X + wp.quat_rotate(q, com_local)
     wp.atomic_add(body_force_out, b, -f * weight)
-    wp.atomic_add(body_torque_out, b, wp.cross(c - com, -f) * weight)
+    wp.atomic_add(body_torque_out, b, wp.cross(c - com_ref, -f) * weight)
     wp.atomic_add(flags_out, FLAG_CONTACTS, 1)
     return int(1), f, wp.cross(arm, f), contact.rolling_magnitude(pp[4], fn, wp.length(arm))
 
@@ -208,6 +212,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         body_w_in: wp.array(dtype=vec3),
         body_com_in: wp.array(dtype=vec3),
         tau: scalar,
+        com_tau: scalar,
         dt: scalar,
         weight: scalar,
         clamp: int,
@@ -241,10 +246,16 @@ def kernels(scalar: Any) -> SimpleNamespace:
                 q = wp.mul(wp.quat_from_axis_angle(wp.normalize(wb), ang), q)
             X = body_x0_in[b] + body_v_in[b] * tau
             local = wp.quat_rotate_inv(q, xi - X)
+            # moments about the centre of mass where the backend applies xfrc_applied (at com_tau into the step)
+            qc = body_q0_in[b]
+            ang_c = wp.length(wb) * com_tau
+            if ang_c > zero:
+                qc = wp.mul(wp.quat_from_axis_angle(wp.normalize(wb), ang_c), qc)
+            com_ref = body_x0_in[b] + body_v_in[b] * com_tau + wp.quat_rotate(qc, body_com_in[b])
             for p in range(cbody_first_in[k], cbody_first_in[k + 1]):
                 hit, f, tq, rl = part_contact(
                     i, p, b, xi, r, local, q, X, wb, v_in[i], w_in[i], mass_in[i], pairs_in[material_in[i] * n_mat + part_mat_in[p]],
-                    part_mesh_in[p], part_lo_in[p], part_hi_in[p], body_v_in[b], body_com_in[b], dt, weight, clamp, n_slots,
+                    part_mesh_in[p], part_lo_in[p], part_hi_in[p], body_v_in[b], com_ref, dt, weight, clamp, n_slots,
                     slot_part, slot_spring, body_force_out, body_torque_out, flags_out)
                 if hit != 0:
                     f_acc = f_acc + f
@@ -391,6 +402,7 @@ class MachineContact:
         self.flags = wp.zeros(N_FLAGS, dtype=wp.int32, **z)
         self.clamp = int(clamp)
         self.tau = 0.0       # time since the start of the MuJoCo step, s (set per substep)
+        self.com_tau = 0.0   # time into the step of the COM the body moments are taken about, s
         self.weight = 1.0    # dt_sub / h
         self._mat_ids = material_ids
 
@@ -403,7 +415,7 @@ class MachineContact:
             self.part_mesh, self.part_body, self.part_mat, self.part_lo, self.part_hi,
             self.cbody, self.cbody_first_w, self.cap_a, self.cap_b, self.cap_r, len(self.cbody_np),
             self.poses.x0, self.poses.q0, self.poses.v, self.poses.w, self.poses.com,
-            self.scalar(self.tau), self.scalar(dt), self.scalar(self.weight), self.clamp, self.n_slots,
+            self.scalar(self.tau), self.scalar(self.com_tau), self.scalar(dt), self.scalar(self.weight), self.clamp, self.n_slots,
             self.slot_part, self.slot_spring,
             state.force_ext, state.torque_ext, state.roll_ext, self.body_force, self.body_torque, self.flags])
 
