@@ -84,7 +84,7 @@ BAD = [
     ("screws hit shell", "[machine]\nscrew_axis_distance = 0.1\n", [], "machine.screw_axis_distance"),
     ("inner >= outer", "[machine]\nshell_inner_radius = 0.07\n", [], "machine.shell_inner_radius"),
     ("conveyor without grain", "[effects]\nconveyor = true\n", [], "effects.conveyor"),
-    ("unimplemented grain model", "[effects]\ngrain = 'rft'\n[grain]\nx = 1\n", [], "effects.grain"),
+    ("bad rft grain key", "[effects]\ngrain = 'rft'\n[grain]\nx = 1\n", [], "grain.x"),
     ("bad grain model", "[effects]\ngrain = 'sph'\n", [], "effects.grain"),
     ("negative duration", "", ["duration=-1.0"], "duration"),
     ("bad --set", "", ["duration"], "--set"),

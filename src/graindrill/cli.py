@@ -1,4 +1,4 @@
-"""Command line: ``graindrill run | bed | scene-reference``.
+"""Command line: ``graindrill run | bed | view | scene-reference``.
 
 Bad input prints one line naming the field, its value and what is allowed, and exits
 with status 2 (no traceback). A run stopped by a guard exits with status 3; an
@@ -18,7 +18,10 @@ from graindrill.errors import InputError, SimulationError
 def _run(args: argparse.Namespace) -> int:
     from graindrill.scene import load_scene
 
-    scene = load_scene(args.scene, args.set or [])
+    sets = list(args.set or [])
+    if args.rrd:  # --rrd FILE: the recording effect on, writing FILE
+        sets += ["effects.recording=true", "recording.file=" + json.dumps(str(args.rrd))]
+    scene = load_scene(args.scene, sets)
     from graindrill.effects import check_available
 
     check_available(scene, args.scene)
@@ -29,6 +32,33 @@ def _run(args: argparse.Namespace) -> int:
     summary = sim.run(out, progress=not args.quiet)
     print(json.dumps({k: summary[k] for k in ("sim_s", "wall_s", "displacement_m", "mean_speed_mps", "mean_slip", "n_particles")}))
     print(f"wrote {out / 'timeseries.csv'} and {out / 'summary.json'}")
+    if summary.get("recording_file"):
+        print(f"wrote {summary['recording_file']} (graindrill view {summary['recording_file']})")
+    return 0
+
+
+def _has_display() -> bool:
+    """Whether a viewer window can open here (macOS and Windows: always; elsewhere X11 or Wayland)."""
+    import os
+
+    return sys.platform in ("darwin", "win32") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
+def _view(args: argparse.Namespace) -> int:
+    import shutil
+    import subprocess
+
+    path = Path(args.file)
+    if not path.is_file():
+        raise InputError("file", str(path), "an existing .rrd file (graindrill run --rrd FILE writes one)")
+    exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
+    cmd = [exe, str(path)] if Path(exe).is_file() else [sys.executable, "-m", "rerun", str(path)]
+    if args.print_only or not _has_display():
+        print(f"no display here; open the recording on a machine with one: rerun {path}  "
+              "(pip install rerun-sdk==0.41.*), or drag the file into https://app.rerun.io/version/0.41.0")
+        return 0
+    subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    print(f"opened {path} in the Rerun viewer ({' '.join(cmd)})")
     return 0
 
 
@@ -63,7 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default=None, help="output directory (default: out/<scene name>)")
     run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scene key, e.g. rotors.screws.rpm=240")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument("--rrd", default=None, metavar="FILE", help="also write a Rerun recording to FILE (turns effects.recording on)")
     run.set_defaults(func=_run)
+    view = sub.add_parser("view", help="open a Rerun recording (.rrd) in the viewer, or say how to")
+    view.add_argument("file", help="the .rrd file")
+    view.add_argument("--print", dest="print_only", action="store_true", help="only print how to open it")
+    view.set_defaults(func=_view)
     sub.add_parser("bed", help="pour and settle a grain bed into the cache (see graindrill bed --help)", add_help=False)
     ref = sub.add_parser("scene-reference", help="print the scene file reference as a Markdown table")
     ref.set_defaults(func=_scene_reference)

@@ -95,6 +95,21 @@ class Effects:
 
 
 @dataclasses.dataclass(frozen=True)
+class Recording:
+    """What the ``recording`` effect writes (used only when ``effects.recording`` is on)."""
+
+    file: str = param("", doc="the .rrd file; empty = <output dir>/run.rrd; `graindrill run --rrd FILE` sets it")
+    color: str = param("speed", choices=("speed", "depth", "contact_force"),
+                       doc="grain colour: speed (m/s), depth below the free surface (m), grain-machine contact force (N)")
+    color_max: float | None = param(None, lo=0.0, lo_open=True,
+                                    doc="value at the top of the colour scale (None: 0.5 m/s, the bed depth, 99th percentile)")
+    max_points: int = param(20000, lo=0, hi=100_000_000, doc="grain points per frame (a fixed random subset of a bigger bed)")
+    slab: float | None = param(None, unit="m", lo=0.0, lo_open=True,
+                               doc="only grain within slab/2 of the vertical x-z plane through the machine's start")
+    arrow_scale: float = param(0.0005, unit="m/N", lo=0.0, lo_open=True, hi=10.0, doc="length of the grain-force arrows per newton")
+
+
+@dataclasses.dataclass(frozen=True)
 class Scene:
     """A validated scene."""
 
@@ -108,6 +123,7 @@ class Scene:
     physics: Physics = dataclasses.field(default_factory=Physics)
     output: Output = dataclasses.field(default_factory=Output)
     effects: Effects = dataclasses.field(default_factory=Effects)
+    recording: Recording = dataclasses.field(default_factory=Recording)
     grain: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     """Raw ``[grain]`` table, validated by the grain effect that the scene selects."""
 
@@ -138,7 +154,7 @@ class Scene:
         return int(math.ceil(self.duration / self.physics.timestep - 1e-9))
 
 
-_TABLE_FIELDS = {"machine", "pose", "rotors", "physics", "output", "effects"}
+_TABLE_FIELDS = {"machine", "pose", "rotors", "physics", "output", "effects", "recording"}
 
 
 def _build_rotors(table: Mapping[str, Any], source: str | None) -> Rotors:

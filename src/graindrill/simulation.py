@@ -58,6 +58,7 @@ class Simulation:
         self.set_pose(np.array(scene.pose.position, dtype=float))
         self.time = 0.0
         self.steps = 0
+        self.out_dir: Path | None = None  # set by Runner before the first row (effects that write files use it)
         self.ctrl = np.zeros(m.nu)
         self.xfrc = np.zeros((m.nbody, 6))
         # effects may move the initial pose (burial depth) and allocate their state here
@@ -132,6 +133,7 @@ class Runner:
         self.sim = sim
         self.out_dir = Path(out_dir)
         self.out_dir.mkdir(parents=True, exist_ok=True)
+        sim.out_dir = self.out_dir
         self.progress = Progress(sim.scene.duration) if progress else None
         cols = ["t", "x", "y", "z", "qw", "qx", "qy", "qz", "heading_deg", "pitch_deg", "roll_deg",
                 "axial_speed", "displacement", "slip"]

@@ -1,0 +1,276 @@
+"""The ``rft`` grain effect: resistive force theory on the machine's surface elements.
+
+Elements are the triangles of each part's watertight body-frame mesh from
+:mod:`graindrill.machine.geometry` (the one source of geometry): centroid, area, outward
+normal and MuJoCo body id, held on the device. Per MuJoCo step the bodies' poses and
+velocities (consistent with qpos, qvel; as in the ``dem`` effect) go to the device, one
+warp kernel (:func:`graindrill.rft.stress.wrench_kernel`) computes every element's
+traction and reduces force and moment per body, and the wrench goes into MuJoCo's
+``xfrc_applied`` (force at the body's centre of mass, moment about it, world frame).
+
+The bore (ours): the grain model is a free-surface pile *outside* the machine. Elements
+that face grain inside the shell's bore (the shell's inner wall, every conveyor element
+inside the bore) and the inner walls of the screws' sealed drum-and-nose cavities are
+dropped: RFT acts only on surfaces in contact with the outer pile. So the conveyor feels
+no grain (its ``conveyor_grain_torque`` is 0) and its effect on the resistance ahead of
+the machine is not modelled; the shell's end rims and outer wall, the screws' drums,
+noses and blades are.
+"""
+
+import dataclasses
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any
+
+import mujoco
+import numpy as np
+import warp as wp
+
+from graindrill.effects import Effect
+from graindrill.errors import InputError
+from graindrill.fields import build, param
+from graindrill.machine import geometry
+from graindrill.machine.params import ROTOR_NAMES, MachineParams
+from graindrill.paths import scenes_dir
+from graindrill.rft.stress import wrench_kernel
+
+CALIBRATION_FILE = "rft_calibration.json"
+
+
+@dataclasses.dataclass(frozen=True)
+class RftConfig:
+    """The scene's ``[grain]`` table for the ``rft`` effect (SI units)."""
+
+    zeta: float | None = param(None, unit="Pa/m", lo=0.0, lo_open=True, hi=1e9,
+                               doc="medium scale factor (vertical stress per depth on a horizontal plate pushed down); "
+                                   "None: from the calibration file")
+    calibration: str = param("", doc="JSON file written by scripts/calibrate_rft.py; empty: scenes/rft_calibration.json")
+    surface: float = param(0.95, unit="m", lo=-100.0, hi=100.0, doc="world z of the free surface of the pile")
+    bin_width: float | None = param(0.5, unit="m", lo=0.01, hi=100.0,
+                                    doc="bin width D for the Janssen saturation length (None: an unbounded pile)")
+    saturation_length: float | None = param(None, unit="m", lo=0.0, hi=1000.0,
+                                            doc="lambda of z_eff = lambda (1 - exp(-z/lambda)); 0: none; None: the calibration's, "
+                                                "else D / (4 wall_friction pressure_ratio)")
+    wall_friction: float = param(0.3, lo=0.01, hi=2.0, doc="grain-wall friction for the Janssen length (spec: soybean-steel 0.3)")
+    pressure_ratio: float = param(0.8, lo=0.05, hi=1.0, doc="Janssen K (1 - sin phi, phi = atan 0.2 for the spec's grain)")
+    v_eps: float = param(0.02, unit="m/s", lo=1e-5, hi=10.0, doc="below this element speed the stress scales with |v|/v_eps")
+    lead_width: float = param(0.1, lo=1e-3, hi=1.0, doc="leading-face share ramps from 0 to 1 over n.v/|v| in [-w, w]")
+    mesh_segments: int = param(16, lo=16, hi=512, doc="mesh segments per turn/circle of the element meshes")
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class Elements:
+    """Surface elements (body frame): centroid (N,3) m, outward unit normal (N,3), area (N,) m^2,
+    MuJoCo body id (N,), and the body name of each id."""
+
+    centroid: np.ndarray
+    normal: np.ndarray
+    area: np.ndarray
+    body: np.ndarray
+
+
+def triangles(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Centroids (F,3), outward unit normals (F,3) and areas (F,) of a mesh's triangles."""
+    a, b, c = (vertices[faces[:, k]] for k in range(3))
+    cr = np.cross(b - a, c - a)
+    area2 = np.linalg.norm(cr, axis=1)
+    ok = area2 > 1e-14
+    return ((a + b + c)[ok] / 3.0, cr[ok] / area2[ok, None], 0.5 * area2[ok])
+
+
+def outer_pile_mask(p: MachineParams, body: str, c: np.ndarray, n: np.ndarray) -> np.ndarray:
+    """Which elements (body frame centroids ``c``, normals ``n``) touch the outer pile (see
+    the module docstring): not the shell's inner wall, nothing of the conveyor inside the
+    bore, not the screws' cavity walls."""
+    rad = np.hypot(c[:, 1], c[:, 2])
+    if body == "shell":
+        n_rad = (n[:, 1] * c[:, 1] + n[:, 2] * c[:, 2]) / np.maximum(rad, 1e-12)
+        return ~((n_rad < -0.5) & (rad < 0.5 * (p.shell_inner_radius + p.shell_outer_radius)))
+    if body == "conveyor":
+        return ~((rad < p.shell_inner_radius) & (np.abs(c[:, 0]) < 0.5 * p.shell_length))
+    lay = geometry.screw_layout(p)
+    x = c[:, 0]
+    prof = np.where(x <= lay.x_front, p.drum_radius, geometry.nose_radius(p, np.clip(x, lay.x_front, lay.x_tip)))
+    cavity = (x > lay.x_rear + 0.5 * p.drum_wall) & (x < lay.x_tip) & (rad < prof - 0.5 * p.drum_wall)
+    return ~cavity
+
+
+def machine_elements(p: MachineParams, body_ids: dict[str, int], segments: int = 16) -> Elements:
+    """The machine's surface elements in contact with the outer pile, grouped by body."""
+    res = geometry.MeshResolution(segments=segments, blade_segments_per_turn=segments, blade_radial=1,
+                                  nose_segments=max(2, segments // 4), max_edge=0.05)
+    solids = geometry.solids(p, res)
+    cs, ns, areas, bodies = [], [], [], []
+    for name in ("shell", *ROTOR_NAMES):
+        for part in solids[name].parts:
+            c, n, a = triangles(np.asarray(part.vertices, float), np.asarray(part.faces, np.int64))
+            keep = outer_pile_mask(p, name, c, n)
+            cs.append(c[keep])
+            ns.append(n[keep])
+            areas.append(a[keep])
+            bodies.append(np.full(int(keep.sum()), body_ids[name], np.int32))
+    return Elements(np.concatenate(cs), np.concatenate(ns), np.concatenate(areas), np.concatenate(bodies))
+
+
+def load_calibration(cfg: RftConfig) -> dict[str, Any]:
+    """The calibration file's content (``{}`` if the default file is absent and zeta is set)."""
+    path = Path(cfg.calibration) if cfg.calibration else scenes_dir() / CALIBRATION_FILE
+    if not path.is_file():
+        if cfg.calibration or cfg.zeta is None:
+            raise InputError("grain.calibration", cfg.calibration or str(path), "an existing calibration JSON file (or set grain.zeta)")
+        return {}
+    try:
+        data = json.loads(path.read_text())
+        float(data["zeta_pa_per_m"])
+    except (ValueError, KeyError, TypeError):
+        raise InputError("grain.calibration", str(path), "a JSON file with a number zeta_pa_per_m") from None
+    return data
+
+
+def resolved_parameters(cfg: RftConfig) -> tuple[float, float, dict[str, Any]]:
+    """``(zeta Pa/m, saturation length m (0: none), calibration)`` from config and calibration."""
+    cal = load_calibration(cfg) if (cfg.zeta is None or cfg.saturation_length is None or cfg.calibration) else {}
+    zeta = float(cfg.zeta if cfg.zeta is not None else cal["zeta_pa_per_m"])
+    if cfg.saturation_length is not None:
+        lam = cfg.saturation_length
+    elif cal.get("saturation_length_m") is not None:
+        lam = float(cal["saturation_length_m"])
+    elif cfg.bin_width is not None:
+        lam = cfg.bin_width / (4.0 * cfg.wall_friction * cfg.pressure_ratio)
+    else:
+        lam = 0.0
+    return zeta, lam, cal
+
+
+class RftWrench:
+    """Device arrays for elements and bodies, and the one recorded kernel launch per step.
+    On the CPU the body inputs and wrench outputs alias host numpy buffers (no copies)."""
+
+    def __init__(self, el: Elements, nbody: int, device: str, surface: float, zeta: float, lam: float,
+                 v_eps: float, lead: float) -> None:
+        z = dict(device=device)
+        self.cpu = wp.get_device(device).is_cpu
+        self.n = len(el.area)
+        self.centroid = wp.array(el.centroid.astype(np.float32), dtype=wp.vec3, **z)
+        self.normal = wp.array(el.normal.astype(np.float32), dtype=wp.vec3, **z)
+        self.area = wp.array(el.area.astype(np.float32), dtype=float, **z)
+        self.body = wp.array(el.body.astype(np.int32), dtype=wp.int32, **z)
+        # inputs: xpos, vel, omega, com (nbody, 3) and rot (nbody, 3, 3); outputs: force, torque, wetted
+        self.host_in = [np.zeros((nbody, 3), np.float32) for _ in range(4)] + [np.zeros((nbody, 3, 3), np.float32)]
+        if self.cpu:
+            self.dev_in = [wp.array(h, dtype=wp.vec3, device=device, copy=False) for h in self.host_in[:4]]
+            self.dev_in.append(wp.array(self.host_in[4], dtype=wp.mat33, device=device, copy=False))
+        else:
+            self.dev_in = [wp.zeros(nbody, dtype=wp.vec3, **z) for _ in range(4)] + [wp.zeros(nbody, dtype=wp.mat33, **z)]
+        self.force, self.torque = wp.zeros(nbody, dtype=wp.vec3, **z), wp.zeros(nbody, dtype=wp.vec3, **z)
+        self.wetted = wp.zeros(nbody, dtype=float, **z)
+        xpos, vel, omega, com, rot = self.dev_in
+        self.cmd = wp.launch(wrench_kernel, dim=self.n, device=device, record_cmd=True,
+                             inputs=[self.centroid, self.normal, self.area, self.body, xpos, rot, vel, omega, com,
+                                     float(surface), float(zeta), float(lam), float(v_eps), float(lead),
+                                     self.force, self.torque, self.wetted])
+        if self.cpu:
+            self.out = (self.force.numpy(), self.torque.numpy(), self.wetted.numpy())  # views
+
+    def compute(self, xpos: np.ndarray, rot: np.ndarray, vel: np.ndarray, omega: np.ndarray,
+                com: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-body wrench (nbody, 6: force N, moment about ``com`` N m; world) and loaded area
+        (nbody,) m^2 for body origins ``xpos``, rotations ``rot`` (nbody,3,3), origin velocities
+        ``vel``, angular velocities ``omega`` and centres of mass ``com`` (all world)."""
+        for h, a in zip(self.host_in, (xpos, vel, omega, com, rot.reshape(-1, 3, 3))):
+            h[:] = a
+        if self.cpu:
+            for o in self.out:
+                o.fill(0.0)
+        else:
+            for d, h in zip(self.dev_in, self.host_in):
+                d.assign(h)
+            self.force.zero_()
+            self.torque.zero_()
+            self.wetted.zero_()
+        self.cmd.launch()
+        f, t, w = self.out if self.cpu else (self.force.numpy(), self.torque.numpy(), self.wetted.numpy())
+        return np.concatenate([f, t], axis=1).astype(np.float64), w.astype(np.float64)
+
+
+class RftGrainEffect(Effect):
+    """Resistive-force grain model (scene ``effects.grain = "rft"``)."""
+
+    name = "grain.rft"
+
+    def __init__(self, scene: Any, sim: Any) -> None:
+        super().__init__(scene, sim)
+        from graindrill.warp_setup import init_warp
+
+        init_warp(scene.physics.device)
+        cfg = build(RftConfig, scene.grain, "grain.", None)
+        self.cfg = cfg
+        self.zeta, self.lam, cal = resolved_parameters(cfg)
+        self.calibration_bed = cal.get("bed")
+        m = sim.model
+        el = machine_elements(scene.machine, sim.body_ids, cfg.mesh_segments)
+        self.n_elements = len(el.area)
+        self.com_local = m.body_ipos.copy()
+        self.root = m.body_rootid.copy()
+        self._place_machine(sim, el)
+        self.kernel = RftWrench(el, m.nbody, scene.physics.device, cfg.surface, self.zeta, self.lam, cfg.v_eps, cfg.lead_width)
+        self.wrench = np.zeros((m.nbody, 6))
+        self.wetted = np.zeros(m.nbody)
+        self.grain_seconds = 0.0
+        self.columns = ("grain_force_axial", "grain_wetted_area", *[f"{r}_grain_torque" for r in ROTOR_NAMES])
+
+    def _place_machine(self, sim: Any, el: Elements) -> None:
+        """Put the machine's highest element ``pose.depth`` below ``grain.surface`` (if set)."""
+        depth = self.scene.pose.depth
+        if depth is None:
+            return
+        pos = np.array(self.scene.pose.position, dtype=float)
+        pos[2] = 0.0
+        sim.set_pose(pos)
+        mujoco.mj_kinematics(sim.model, sim.data)
+        top = -np.inf
+        for b in np.unique(el.body):
+            R = sim.data.xmat[b].reshape(3, 3)
+            top = max(top, float(((el.centroid[el.body == b] @ R.T)[:, 2] + sim.data.xpos[b][2]).max()))
+        pos[2] = self.cfg.surface - depth - top
+        sim.set_pose(pos)
+
+    def before_step(self, sim: Any) -> None:
+        t0 = time.perf_counter()
+        d = sim.backend.sync_kinematics()
+        w = d.cvel[:, :3]
+        v = d.cvel[:, 3:] + np.cross(w, d.xpos - d.subtree_com[self.root])  # velocity of each body origin
+        com = d.xipos
+        self.wrench, self.wetted = self.kernel.compute(d.xpos, d.xmat, v, w, com)
+        sim.xfrc[:] = self.wrench
+        sim.backend.set_xfrc_applied(sim.xfrc)
+        self.grain_seconds += time.perf_counter() - t0
+
+    def add_columns(self, sim: Any, row: dict[str, float]) -> None:
+        row["grain_force_axial"] = float(self.wrench[1:, :3].sum(axis=0) @ sim.f0)
+        row["grain_wetted_area"] = float(self.wetted.sum())
+        d = sim.data
+        for r in ROTOR_NAMES:
+            bid = sim.body_ids[r]
+            jid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge")
+            axis = d.xmat[bid].reshape(3, 3) @ sim.model.jnt_axis[jid]
+            row[f"{r}_grain_torque"] = float(self.wrench[bid, 3:] @ axis)
+
+    def summary(self) -> dict[str, Any]:
+        return {"rft_zeta_pa_per_m": self.zeta, "rft_saturation_length_m": self.lam, "rft_elements": self.n_elements,
+                "rft_calibration_bed": self.calibration_bed, "grain_seconds": self.grain_seconds,
+                "bed_surface_m": self.cfg.surface, "rft_v_eps_mps": self.cfg.v_eps}
+
+
+def janssen_length(width: float, wall_friction: float = 0.3, pressure_ratio: float = 0.8) -> float:
+    """Janssen length ``D / (4 mu K)`` of a bin of width ``D`` (m)."""
+    return width / (4.0 * wall_friction * pressure_ratio) if width > 0 else math.inf
+
+
+def surface_of(bed: Any) -> float:
+    """Free-surface height of a settled DEM bed (the ``dem`` effect's definition), m."""
+    from graindrill.coupling.effect import surface_height
+
+    return surface_height(bed.x[:, 2], bed.radius)

@@ -1,0 +1,213 @@
+"""Resistive-force-theory stresses: the Li-Zhang-Goldman (2013) fit, extended to 3D.
+
+All quantities SI, world frame, z up (gravity -z).
+
+2D (Li, Zhang & Goldman, Science 339, 1408 (2013), supplementary eq. S2, generic
+coefficients). In a vertical plane with horizontal axis x and vertical axis z, a thin plate
+at attack angle ``beta`` (angle of the plate from the horizontal, ``[-pi/2, pi/2]``) moving
+with intrusion angle ``gamma`` (``[-pi/2, pi/2]``) at depth ``z`` below the free surface
+feels the stress (force per plate area, Pa) ``sigma = zeta z (alpha_x, alpha_z)`` with::
+
+    alpha_z = A00 + A10 cos 2b + B11 sin(2b + g) + B01 sin g + B-11 sin(-2b + g)
+    alpha_x = C11 cos(2b + g) + C01 cos g + C-11 cos(-2b + g) + D10 sin 2b
+
+(the double sum over m = -1, 0, 1 of ``2 m beta`` and n = 0, 1 of ``n gamma``, keeping the
+nine generic coefficients; all others are 0). The generic fit is normalised:
+``alpha_z(0, pi/2) = A00 + A10 + B11 + B01 + B-11 = 1``, so the medium scale factor
+``zeta`` (Pa/m; the paper's N/cm^3 times 1e6) *is* the vertical stress per unit depth on a
+horizontal plate pushed straight down. Sign convention (the paper's, pinned down by that
+normalisation): ``gamma = +pi/2`` is motion straight *down*; the velocity is
+``v = |v| (-cos g, -sin g)``, i.e. the canonical x axis points *against* the velocity's
+horizontal part, and positive ``alpha_x, alpha_z`` push the plate along +x, +z; the plate's
+lower face has the normal ``(-sin b, -cos b)``. The orientation of beta is fixed by two
+physical facts the fit must reproduce (tests/test_rft.py): pushed straight down, a tilted
+plate is pushed sideways along the horizontal part of the pressure on its lower face
+(``alpha_x(b, pi/2) = 0.219 sin 2b``); dragged horizontally, a plate whose leading face
+looks down-forward gets more lift than one whose leading face looks up-forward.
+
+3D (ours, after Treers et al. 2021 and Agarwal et al. 2023: a vertical plane through the
+velocity). For a surface element with outward unit normal ``n``, velocity ``v`` and depth
+``z > 0``:
+
+- ``vh = v/|v|``; ``r`` = the unit horizontal part of ``vh`` (if ``|vh_xy| < 1e-6``: of
+  ``n``; if that vanishes too: world x); the plane is spanned by ``x_c = -r`` and ``e_z``;
+  ``t = e_z x r`` is out of plane.
+- ``gamma = atan2(-vh_z, |vh_xy|)``; with ``n_x = n . x_c``, ``n_z = n . e_z``,
+  ``n_t = n . t``: ``beta = atan2(-s n_x, -s n_z)``, ``s = +1 if n_z <= 0 else -1``: the plate
+  line of the in-plane part of n, folded to ``[-pi/2, pi/2]``, whose lower face has the
+  normal ``(-sin beta, -cos beta)`` in ``(x_c, e_z)``.
+- in-plane stress ``p = alpha_x(beta, gamma) x_c + alpha_z(beta, gamma) e_z``; out of plane,
+  the element slides along itself: a drag ``-alpha_s vh`` with ``alpha_s = alpha_z(pi/2,
+  pi/2) = A00 - A10 - B11 + B01 - B-11 = 0.128`` (Li's value for a plate moving along its
+  own plane). Mixed with ``cos^2 psi = n_x^2 + n_z^2`` and ``sin^2 psi = n_t^2``.
+- leading-face share ``f = clamp((n . vh + w) / (2 w), 0, 1)`` (``w`` = ``lead_width``): a
+  thin plate in Li's fit has two faces; a closed mesh's element that leads (``n . vh >= w``)
+  takes the whole plate stress, a trailing one (``<= -w``) none, one sliding along itself
+  half (its twin face on the other side takes the other half). Continuous in n and v.
+- depth saturation (Janssen-like) ``z_eff = lam (1 - exp(-z / lam))`` (``lam <= 0``: none);
+- low-speed regularisation ``g = min(1, |v| / v_eps)``: rate-independent above ``v_eps``,
+  linear (viscous) below it, zero at rest.
+
+Traction on the element (Pa)::
+
+    sigma = f g zeta z_eff [cos^2 psi (alpha_x x_c + alpha_z e_z) - sin^2 psi alpha_s vh]
+
+and its force is ``sigma * area``. In the plane (``n_t = 0``), leading, above ``v_eps`` and
+without saturation this is exactly the 2D formula.
+"""
+
+import numpy as np
+import warp as wp
+
+# Li, Zhang & Goldman 2013, generic coefficients (dimensionless; times zeta)
+A00 = wp.constant(0.206)
+A10 = wp.constant(0.169)
+B11 = wp.constant(0.212)
+B01 = wp.constant(0.358)
+BM11 = wp.constant(0.055)
+C11 = wp.constant(-0.124)
+C01 = wp.constant(0.253)
+CM11 = wp.constant(0.007)
+D10 = wp.constant(0.088)
+
+
+@wp.func
+def alpha_z_generic(beta: float, gamma: float) -> float:
+    """Li 2013 generic vertical stress per depth (dimensionless, times zeta)."""
+    return (A00 + A10 * wp.cos(2.0 * beta) + B11 * wp.sin(2.0 * beta + gamma) + B01 * wp.sin(gamma)
+            + BM11 * wp.sin(-2.0 * beta + gamma))
+
+
+@wp.func
+def alpha_x_generic(beta: float, gamma: float) -> float:
+    """Li 2013 generic horizontal stress per depth (dimensionless, times zeta)."""
+    return (C11 * wp.cos(2.0 * beta + gamma) + C01 * wp.cos(gamma) + CM11 * wp.cos(-2.0 * beta + gamma)
+            + D10 * wp.sin(2.0 * beta))
+
+
+@wp.func
+def alphas_trig(s2b: float, c2b: float, sgam: float, cgam: float, xc: wp.vec3, ez: wp.vec3) -> wp.vec3:
+    """``alpha_x xc + alpha_z ez`` from sin 2b, cos 2b, sin g, cos g (the same fit as
+    :func:`alpha_z_generic`, :func:`alpha_x_generic`, expanded by the angle-sum identities)."""
+    az = (A00 + A10 * c2b + B11 * (s2b * cgam + c2b * sgam) + B01 * sgam + BM11 * (c2b * sgam - s2b * cgam))
+    ax = C11 * (c2b * cgam - s2b * sgam) + C01 * cgam + CM11 * (c2b * cgam + s2b * sgam) + D10 * s2b
+    return ax * xc + az * ez
+
+
+@wp.func
+def effective_depth(depth: float, lam: float) -> float:
+    """Janssen-like saturated depth ``lam (1 - exp(-z/lam))``, m (``lam <= 0``: ``z``); 0 above the surface."""
+    if depth <= 0.0:
+        return 0.0
+    if lam <= 0.0:
+        return depth
+    return lam * (1.0 - wp.exp(-depth / lam))
+
+
+@wp.func
+def rft_traction(n: wp.vec3, v: wp.vec3, depth: float, zeta: float, lam: float, v_eps: float, lead: float) -> wp.vec3:
+    """Traction (Pa, world) on an element with outward normal ``n`` moving at ``v`` (m/s),
+    ``depth`` m below the free surface (see the module docstring)."""
+    zero = wp.vec3(0.0, 0.0, 0.0)
+    ze = effective_depth(depth, lam)
+    speed = wp.length(v)
+    if ze <= 0.0 or speed <= 1.0e-12:
+        return zero
+    vh = v / speed
+    share = wp.clamp((wp.dot(n, vh) + lead) / (2.0 * lead), 0.0, 1.0)
+    if share <= 0.0:
+        return zero
+    ez = wp.vec3(0.0, 0.0, 1.0)
+    hor = wp.vec3(vh[0], vh[1], 0.0)
+    hl = wp.length(hor)
+    r = wp.vec3(1.0, 0.0, 0.0)
+    if hl > 1.0e-6:
+        r = hor / hl
+    else:
+        nh = wp.vec3(n[0], n[1], 0.0)
+        nl = wp.length(nh)
+        if nl > 1.0e-6:
+            r = nh / nl
+    xc = -r
+    th = wp.cross(ez, r)
+    n_x = wp.dot(n, xc)
+    n_z = n[2]
+    n_t = wp.dot(n, th)
+    cp2 = n_x * n_x + n_z * n_z
+    sp2 = n_t * n_t
+    plane = zero
+    if cp2 > 1.0e-12:
+        sg = 1.0
+        if n_z > 0.0:
+            sg = -1.0
+        inv = 1.0 / wp.sqrt(cp2)
+        # beta = atan2(-sg n_x, -sg n_z), gamma = atan2(-vh_z, |vh_xy|), without trig calls
+        sb = -sg * n_x * inv
+        cb = -sg * n_z * inv
+        plane = alphas_trig(2.0 * sb * cb, cb * cb - sb * sb, -vh[2], hl, xc, ez)
+    alpha_s = A00 - A10 - B11 + B01 - BM11  # alpha_z(pi/2, pi/2)
+    g = wp.min(1.0, speed / v_eps)
+    return (share * g * zeta * ze) * (cp2 * plane - (sp2 * alpha_s) * vh)
+
+
+@wp.kernel
+def alpha_kernel(beta: wp.array(dtype=float), gamma: wp.array(dtype=float), out: wp.array2d(dtype=float)):
+    """Evaluate the generic alphas at given angles (for tests and reports)."""
+    i = wp.tid()
+    out[i, 0] = alpha_x_generic(beta[i], gamma[i])
+    out[i, 1] = alpha_z_generic(beta[i], gamma[i])
+
+
+@wp.kernel
+def traction_kernel(n: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), depth: wp.array(dtype=float),
+                    zeta: float, lam: float, v_eps: float, lead: float, out: wp.array(dtype=wp.vec3)):
+    """Evaluate :func:`rft_traction` per entry (for tests and reports)."""
+    i = wp.tid()
+    out[i] = rft_traction(n[i], v[i], depth[i], zeta, lam, v_eps, lead)
+
+
+@wp.kernel
+def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.vec3), area: wp.array(dtype=float),
+                  body: wp.array(dtype=wp.int32), xpos: wp.array(dtype=wp.vec3), rot: wp.array(dtype=wp.mat33),
+                  vel: wp.array(dtype=wp.vec3), omega: wp.array(dtype=wp.vec3), com: wp.array(dtype=wp.vec3),
+                  surface: float, zeta: float, lam: float, v_eps: float, lead: float,
+                  force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3), wetted: wp.array(dtype=float)):
+    """Per element (body-frame centroid, normal; area m^2; MuJoCo body id): world pose from the
+    body's ``xpos``, ``rot``; velocity ``vel + omega x (c - xpos)`` (``vel``: body origin, world);
+    RFT force into ``force[body]``, its moment about ``com[body]`` (world) into ``torque[body]``
+    and the loaded area into ``wetted[body]``."""
+    e = wp.tid()
+    b = body[e]
+    R = rot[b]
+    c = xpos[b] + R * centroid[e]
+    n = R * normal[e]
+    v = vel[b] + wp.cross(omega[b], c - xpos[b])
+    t = rft_traction(n, v, surface - c[2], zeta, lam, v_eps, lead)
+    f = t * area[e]
+    if wp.length(f) > 0.0:
+        wp.atomic_add(force, b, f)
+        wp.atomic_add(torque, b, wp.cross(c - com[b], f))
+        wp.atomic_add(wetted, b, area[e])
+
+
+def alphas(beta: np.ndarray, gamma: np.ndarray, device: str = "cpu") -> np.ndarray:
+    """Generic ``(alpha_x, alpha_z)`` at the angles (rad), shape (N, 2), via the warp kernel."""
+    b = np.atleast_1d(np.asarray(beta, dtype=np.float32))
+    g = np.broadcast_to(np.asarray(gamma, dtype=np.float32), b.shape).copy()
+    out = wp.zeros((len(b), 2), dtype=float, device=device)
+    wp.launch(alpha_kernel, dim=len(b), inputs=[wp.array(b, dtype=float, device=device), wp.array(g, dtype=float, device=device), out],
+              device=device)
+    return out.numpy().astype(np.float64)
+
+
+def tractions(n: np.ndarray, v: np.ndarray, depth: np.ndarray, zeta: float, lam: float = 0.0, v_eps: float = 1e-3,
+              lead: float = 0.1, device: str = "cpu") -> np.ndarray:
+    """:func:`rft_traction` for (N,3) normals and velocities and (N,) depths (m), Pa, (N,3)."""
+    n = np.atleast_2d(np.asarray(n, dtype=np.float32))
+    v = np.broadcast_to(np.asarray(v, dtype=np.float32), n.shape).copy()
+    d = np.broadcast_to(np.asarray(depth, dtype=np.float32), (len(n),)).copy()
+    out = wp.zeros(len(n), dtype=wp.vec3, device=device)
+    wp.launch(traction_kernel, dim=len(n), device=device,
+              inputs=[wp.array(n, dtype=wp.vec3, device=device), wp.array(v, dtype=wp.vec3, device=device),
+                      wp.array(d, dtype=float, device=device), float(zeta), float(lam), float(v_eps), float(lead), out])
+    return out.numpy().astype(np.float64)
