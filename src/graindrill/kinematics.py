@@ -7,8 +7,14 @@ Quaternions are MuJoCo's w,x,y,z.
 from __future__ import annotations
 
 import math
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    import mujoco
+
+    from graindrill.simulation import Simulation
 
 
 def quat_from_heading_pitch_roll(heading_deg: float, pitch_deg: float, roll_deg: float) -> np.ndarray:
@@ -77,3 +83,29 @@ def slip(lead: float, omega: float, v_axial: float) -> float:
     if abs(v_screw) < 1e-12:
         return math.nan
     return (v_screw - v_axial) / v_screw
+
+
+def body_origin_velocities(d: mujoco.MjData, root: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Linear velocity of each body frame's origin and angular velocity, world frame, from
+    MuJoCo's ``cvel`` (angular, linear at the root subtree's centre of mass); each (nbody, 3).
+    ``root`` is ``model.body_rootid``; ``d`` must have current kinematics."""
+    w = d.cvel[:, :3]
+    v = d.cvel[:, 3:] + np.cross(w, d.xpos - d.subtree_com[root])
+    return v, w
+
+
+def grain_wrench_columns(sim: Simulation, wrench: np.ndarray, row: dict[str, float]) -> None:
+    """Timeseries columns of a grain model's wrench (nbody, 6; world, force then torque):
+    ``grain_force_axial`` (N, along the initial shell axis, summed over the bodies) and
+    ``<rotor>_grain_torque`` (N m, about each rotor's hinge axis)."""
+    import mujoco
+
+    from graindrill.machine.params import ROTOR_NAMES
+
+    row["grain_force_axial"] = float(wrench[1:, :3].sum(axis=0) @ sim.f0)
+    d = sim.data
+    for r in ROTOR_NAMES:
+        bid = sim.body_ids[r]
+        jid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge")
+        axis = d.xmat[bid].reshape(3, 3) @ sim.model.jnt_axis[jid]
+        row[f"{r}_grain_torque"] = float(wrench[bid, 3:] @ axis)

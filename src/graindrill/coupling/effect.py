@@ -22,6 +22,7 @@ import numpy as np
 from graindrill.effects import Effect
 from graindrill.errors import InputError
 from graindrill.fields import build, param
+from graindrill.kinematics import body_origin_velocities, grain_wrench_columns
 from graindrill.machine import geometry
 from graindrill.machine.params import ROTOR_NAMES
 
@@ -199,11 +200,7 @@ class DemGrainEffect(Effect):
             mujoco.mj_comVel(sim.model, d)
         else:
             d = sim.backend.sync_kinematics()
-        cvel = d.cvel  # (nbody, 6): angular, linear at the root subtree's centre of mass
-        w = cvel[:, :3]
-        v_c = cvel[:, 3:]
-        arm = d.xpos - d.subtree_com[self.root]
-        v = v_c + np.cross(w, arm)
+        v, w = body_origin_velocities(d, self.root)
         self.contact.set_poses(d.xpos, d.xquat, v, w, self.com_local, sim.model.opt.timestep)
         # the backend applies xfrc_applied at the COM of the step's start (Euler family) or, in
         # effect, mid-step (RK4's stages): take the body moments about the same point
@@ -241,15 +238,8 @@ class DemGrainEffect(Effect):
     def add_columns(self, sim: Simulation, row: dict[str, float]) -> None:
         self.contacts = self.contact.check_flags(f"t = {sim.time:.4f} s")
         self.solver.check()
-        f_axis = sim.f0
-        row["grain_force_axial"] = float(self.wrench[1:, :3].sum(axis=0) @ f_axis)
+        grain_wrench_columns(sim, self.wrench, row)
         row["grain_contacts"] = float(self.contacts)
-        d = sim.data
-        for r in ROTOR_NAMES:
-            bid = sim.body_ids[r]
-            jid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge")
-            axis = d.xmat[bid].reshape(3, 3) @ sim.model.jnt_axis[jid]
-            row[f"{r}_grain_torque"] = float(self.wrench[bid, 3:] @ axis)
 
     def summary(self) -> dict[str, Any]:
         return {"n_particles": self.n, "grain_dt_s": self.dt, "grain_substeps": self.substeps, "grain_seconds": self.grain_seconds,

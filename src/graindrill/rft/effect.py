@@ -31,6 +31,7 @@ import warp as wp
 from graindrill.effects import Effect
 from graindrill.errors import InputError
 from graindrill.fields import build, param
+from graindrill.kinematics import body_origin_velocities, grain_wrench_columns
 from graindrill.machine import geometry
 from graindrill.machine.params import ROTOR_NAMES, MachineParams
 from graindrill.paths import scenes_dir
@@ -240,8 +241,7 @@ class RftGrainEffect(Effect):
     def before_step(self, sim: Any) -> None:
         t0 = time.perf_counter()
         d = sim.backend.sync_kinematics()
-        w = d.cvel[:, :3]
-        v = d.cvel[:, 3:] + np.cross(w, d.xpos - d.subtree_com[self.root])  # velocity of each body origin
+        v, w = body_origin_velocities(d, self.root)
         com = d.xipos
         self.wrench, self.wetted = self.kernel.compute(d.xpos, d.xmat, v, w, com)
         sim.xfrc[:] = self.wrench
@@ -249,14 +249,8 @@ class RftGrainEffect(Effect):
         self.grain_seconds += time.perf_counter() - t0
 
     def add_columns(self, sim: Any, row: dict[str, float]) -> None:
-        row["grain_force_axial"] = float(self.wrench[1:, :3].sum(axis=0) @ sim.f0)
+        grain_wrench_columns(sim, self.wrench, row)
         row["grain_wetted_area"] = float(self.wetted.sum())
-        d = sim.data
-        for r in ROTOR_NAMES:
-            bid = sim.body_ids[r]
-            jid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge")
-            axis = d.xmat[bid].reshape(3, 3) @ sim.model.jnt_axis[jid]
-            row[f"{r}_grain_torque"] = float(self.wrench[bid, 3:] @ axis)
 
     def summary(self) -> dict[str, Any]:
         return {"rft_zeta_pa_per_m": self.zeta, "rft_saturation_length_m": self.lam, "rft_elements": self.n_elements,
