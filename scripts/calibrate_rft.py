@@ -41,7 +41,7 @@ def dem_push(bed, params, plate: float, speed: float, depth_max: float, surface:
     table = params.table()
     state = GrainState.from_numpy(bed.x, bed.radius, density=table.materials[0].density, v=bed.v, w=bed.w,
                                   material=bed.material, precision=params.precision, device="cpu")
-    mc = MachineContact([{"vertices": v, "faces": f, "body": 1, "material": table.index("steel")}], 2, bed.material,
+    mc = MachineContact([{"vertices": v, "faces": f, "body": 1, "material": table.index("steel")}], 2,
                         len(bed.x), scalar_type(params.precision), "cpu")
     solver = DemSolver(DemSolver.Config(precision=params.precision, device="cpu", dt_safety=params.dt_safety), table,
                        params.make_bin(), state, providers=[mc])

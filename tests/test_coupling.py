@@ -147,8 +147,7 @@ def test_kernel_closest_point_matches_brute_force(precision):
         X = rng.uniform(-0.5, 0.5, 3)
         R = rotmat(q)
         state = GrainState.from_numpy(local @ R.T + X, r, density=SOYBEAN.density, precision=precision)
-        mc = MachineContact([{"vertices": part.vertices, "faces": part.faces, "body": 1, "material": 1}], 2,
-                            np.zeros(n, np.int32), n, scalar, "cpu")
+        mc = MachineContact([{"vertices": part.vertices, "faces": part.faces, "body": 1, "material": 1}], 2, n, scalar, "cpu")
         solver = DemSolver(DemSolver.Config(precision=precision, gravity=(0.0, 0.0, 0.0)), table, None, state, providers=[mc])
         mc.poses.set_numpy(np.array([[0, 0, 0], X]), np.array([[1, 0, 0, 0], q]), np.zeros((2, 3)), np.zeros((2, 3)), np.zeros((2, 3)))
         state.force_ext.zero_()

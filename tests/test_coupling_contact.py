@@ -32,7 +32,7 @@ def one_particle(x: np.ndarray, v: np.ndarray, parts: list[dict], nbody: int, pr
     table = BedParams().table()
     state = GrainState.from_numpy(x[None, :], R, density=SOYBEAN.density, v=v[None, :], precision=precision, device="cpu")
     scalar = wp.float64 if precision == "float64" else wp.float32
-    mc = MachineContact(parts, nbody, np.zeros(1, np.int32), 1, scalar, "cpu")
+    mc = MachineContact(parts, nbody, 1, scalar, "cpu")
     solver = DemSolver(DemSolver.Config(precision=precision, device="cpu", gravity=(0.0, 0.0, 0.0)), table, None, state, providers=[mc])
     return table, state, mc, solver
 

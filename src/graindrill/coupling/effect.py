@@ -57,11 +57,6 @@ class GrainConfig:
     mesh_segments: int = param(48, lo=12, hi=512, doc="mesh segments per turn/circle of the machine's contact meshes")
 
 
-def solid_parts(solid: Any) -> list[Any]:
-    """The parts of a body the grain can touch (all of them)."""
-    return list(solid.parts)
-
-
 def surface_height(z: np.ndarray, radius: np.ndarray) -> float:
     """Free-surface height of a settled bed: 99th percentile of particle tops, m."""
     return float(np.percentile(z + radius, 99.0)) if len(z) else 0.0
@@ -78,6 +73,7 @@ class DemGrainEffect(Effect):
         from graindrill.grain.bed import BedParams, load_or_make_bed
         from graindrill.grain.solver import DemSolver
         from graindrill.grain.state import GrainState, scalar_type
+        from graindrill.grain.timestep import check_dt, default_dt, min_rayleigh_time
         from graindrill.warp_setup import init_warp
 
         wp = init_warp(scene.physics.device)
@@ -113,9 +109,9 @@ class DemGrainEffect(Effect):
         parts = []
         for body in ("shell", *ROTOR_NAMES):
             bid = sim.body_ids[body]
-            for part in solid_parts(solids[body]):
+            for part in solids[body].parts:
                 parts.append({"vertices": part.vertices, "faces": part.faces, "body": bid, "material": steel})
-        self.contact = MachineContact(parts, m.nbody, bed.material, len(bed.x), scalar, device, slots=cfg.machine_slots)
+        self.contact = MachineContact(parts, m.nbody, len(bed.x), scalar, device, slots=cfg.machine_slots)
         # remove the grain the buried machine occupies (the same mesh query as the contact)
         full = GrainState.from_numpy(bed.x, bed.radius, density=table.materials[0].density, precision=cfg.precision, device=device)
         self._upload_bodies(sim, forward=True)
@@ -130,15 +126,16 @@ class DemGrainEffect(Effect):
                                            material=bed.material[keep], precision=cfg.precision, device=device)
         self.state_b = self.state.twin()
         h = m.opt.timestep
-        probe = DemSolver(DemSolver.Config(precision=cfg.precision, device=device, dt=cfg.dt, dt_safety=cfg.dt_safety,
-                                           max_neighbors=cfg.max_neighbors, gravity=tuple(scene.physics.gravity)),
-                          table, walls, self.state, providers=[self.contact])
-        dt_target = probe.dt
-        # an even number of substeps: the result always lands in self.state (a -> b -> a)
+        # the DEM step the solver would choose (Rayleigh time of the grain left), rounded down
+        # to an even number of substeps per MuJoCo step: the result always lands in self.state
+        used = [table.materials[k] for k in sorted(set(int(v) for v in bed.material[keep]))]
+        t_r = min_rayleigh_time(used, float(r.min())) if self.n else 1.0  # as DemSolver does for an empty bed
+        dt_target = check_dt(cfg.dt if cfg.dt is not None else default_dt(t_r, cfg.dt_safety), t_r)
         self.substeps = 2 * max(1, int(math.ceil(h / (2.0 * dt_target) - 1e-9)))
         self.dt = h / self.substeps
-        self.solver = probe if abs(self.dt - probe.dt) < 1e-15 else DemSolver(
-            dataclasses.replace(probe.config, dt=self.dt), table, walls, self.state, providers=[self.contact])
+        self.solver = DemSolver(DemSolver.Config(precision=cfg.precision, device=device, dt=self.dt, dt_safety=cfg.dt_safety,
+                                                 max_neighbors=cfg.max_neighbors, gravity=tuple(scene.physics.gravity)),
+                                table, walls, self.state, providers=[self.contact])
         hist = _remap_history(bed.history, old_to_new)
         self.solver.import_history(self.state, hist)
         self.solver.request_rebuild()

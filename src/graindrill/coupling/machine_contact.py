@@ -196,7 +196,6 @@ def kernels(scalar: Any) -> SimpleNamespace:
         pairs_in: wp.array(dtype=pvec),
         n_mat: int,
         part_mesh_in: wp.array(dtype=wp.uint64),
-        part_body_in: wp.array(dtype=wp.int32),
         part_mat_in: wp.array(dtype=wp.int32),
         part_lo_in: wp.array(dtype=wp.vec3f),
         part_hi_in: wp.array(dtype=wp.vec3f),
@@ -350,7 +349,7 @@ class BodyPoses:
 class MachineContact:
     """Contact provider: grain against the machine's part meshes; per-body wrench sums."""
 
-    def __init__(self, parts: "list[dict[str, Any]]", nbody: int, material_ids: np.ndarray, n_particles: int,
+    def __init__(self, parts: "list[dict[str, Any]]", nbody: int, n_particles: int,
                  scalar: Any, device: Any, slots: int = 4, clamp: bool = False) -> None:
         """``parts``: dicts with ``vertices`` (V,3) and ``faces`` (F,3) in the body frame, ``body``
         (MuJoCo body id) and ``material`` (material-table id). ``slots``: history slots per particle."""
@@ -404,7 +403,6 @@ class MachineContact:
         self.tau = 0.0       # time since the start of the MuJoCo step, s (set per substep)
         self.com_tau = 0.0   # time into the step of the COM the body moments are taken about, s
         self.weight = 1.0    # dt_sub / h
-        self._mat_ids = material_ids
 
     def apply(self, solver: Any, state: Any, dt: float) -> None:
         """Accumulate grain-machine forces into the state's external force arrays."""
@@ -412,7 +410,7 @@ class MachineContact:
             return
         wp.launch(self.k.machine_contact, dim=state.n, device=self.device, inputs=[
             state.x, state.v, state.w, state.radius, state.mass, state.material, solver.pairs, solver.table.n,
-            self.part_mesh, self.part_body, self.part_mat, self.part_lo, self.part_hi,
+            self.part_mesh, self.part_mat, self.part_lo, self.part_hi,
             self.cbody, self.cbody_first_w, self.cap_a, self.cap_b, self.cap_r, len(self.cbody_np),
             self.poses.x0, self.poses.q0, self.poses.v, self.poses.w, self.poses.com,
             self.scalar(self.tau), self.scalar(self.com_tau), self.scalar(dt), self.scalar(self.weight), self.clamp, self.n_slots,
