@@ -1,34 +1,39 @@
 #!/usr/bin/env bash
 # Runs the project's GPU work on the lent machine (see ../shared/devgpu/README.md for the
 # two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench reference profile sweep stability tradeoff)
-# Results go under $OUT (or out/gpu when OUT is unset).
+# Results are written under $W (/tmp/gout) and packed into $OUT/results.tgz after every stage, so
+# that a stage stopped at its limit leaves the earlier ones (the device returns at most 8 files).
 set -uo pipefail
-OUT=${OUT:-out/gpu}
-mkdir -p "$OUT"
+FINAL=${OUT:-out/gpu}
+OUT=${W:-/tmp/gout}
+mkdir -p "$OUT" "$FINAL"
+pack() { tar czf "$FINAL/results.tgz.part" -C "$OUT" . && mv "$FINAL/results.tgz.part" "$FINAL/results.tgz"; }
 export PYTHONPATH=/tmp/site:$PWD/src WARP_CACHE_PATH=/tmp/wc GRAINDRILL_CACHE=/tmp/gc PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/card.txt"
+CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
 for stage in "$@"; do
   case $stage in
     tests) timeout 400 python3 -m pytest tests/test_gpu.py tests/test_grain_forces.py tests/test_grain_impact.py \
              tests/test_grain_momentum.py tests/test_grain_rolling.py tests/test_coupling_contact.py tests/test_rft.py \
              -m gpu -q -s -p no:cacheprovider -o addopts="-ra" > "$OUT/gpu_tests.log" 2>&1; tail -25 "$OUT/gpu_tests.log" ;;
-    bench) python3 scripts/bench_grain.py --device cuda --card h100 --json "$OUT/bench_gpu.json" 2>&1 | tail -25 ;;
+    bench) timeout ${BENCH_TIMEOUT:-300} python3 scripts/bench_grain.py --device cuda --card "$(case "$CARD" in *H200*) echo h200;; *) echo h100;; esac)" --json "$OUT/bench_gpu.json" 2>&1 | tail -25 ;;
     reference)
-      timeout 540 python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
+      timeout ${REF_TIMEOUT:-540} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
         --set physics.timestep=1.6e-4 --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1; tail -6 "$OUT/reference.log" ;;
     profile)
-      python3 scripts/profile_run.py reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
+      timeout 200 python3 scripts/profile_run.py reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
         --set physics.timestep=1.6e-4 --steps 100 --json "$OUT/profile.json" 2>&1 | tail -10 ;;
     sweep)
       for rpm in 180 240; do
-        python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
+        timeout ${SWEEP_TIMEOUT:-200} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
           --set physics.timestep=1.6e-4 --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1; tail -3 "$OUT/sweep_$rpm.log"
       done ;;
     stability)
-      timeout 540 python3 scripts/stability_report.py --device cuda --full-only --out "$OUT/stability_gpu.md" 2>&1 | tail -15 ;;
+      timeout ${STAB_TIMEOUT:-540} python3 scripts/stability_report.py --device cuda --full-only --out "$OUT/stability_gpu.md" 2>&1 | tail -15 ;;
     tradeoff)  # the 6 mm ladder (resumable: rerun the stage on the same warm machine to go on)
-      timeout 540 python3 scripts/tradeoff.py --gpu-ladder --wall-cost --out "$OUT/tradeoff" --base reference --card "NVIDIA H100 80GB HBM3" \
+      timeout ${TRADE_TIMEOUT:-540} python3 scripts/tradeoff.py --gpu-ladder --wall-cost --out "$OUT/tradeoff" --base reference --card "$CARD" \
         --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 --md "$OUT/tradeoff.md" --png "$OUT/tradeoff.png" 2>&1 | tail -25 ;;
     *) echo "unknown stage $stage"; exit 2 ;;
   esac
+  pack
 done
