@@ -55,22 +55,25 @@ def bytes_per_particle_step(scalar_bytes: int, neighbors: float, contacts: float
     return compulsory, gathers
 
 
-def run_size(n: int, args: argparse.Namespace) -> dict:
-    x, r, box = lattice_bed(n, spread=args.spread, seed=args.seed)
-    table = soybean_table()
-    s = GrainState.from_numpy(x, r, density=table.materials[0].density, precision=args.precision, device=args.device)
-    cfg = DemSolver.Config(precision=args.precision, device=args.device, max_neighbors=args.max_neighbors, skin=args.skin)
-    sol = DemSolver(cfg, table, box, s)
-    a, b = s, s.twin()
-    t0 = time.perf_counter()
-    for g, frac in SETTLE_STAGES:  # compact fast at high gravity, then relax it in stages
-        sol.gravity = (0.0, 0.0, -9.8 * g)
-        cur = sol.simulate(a, b, max(2, int(frac * args.settle_steps)))
-        a, b = (cur, b) if cur is a else (cur, a)
-        a.v.zero_()
-        a.w.zero_()
-    wp.synchronize_device(sol.device)
-    t_settle = time.perf_counter() - t0
+def parse_variants(text: str | None) -> list[dict]:
+    """``"block_dim=128,max_registers=64;fast_math=1"`` -> solver-option dicts ([{}] when empty)."""
+    if not text:
+        return [{}]
+    kinds = {"block_dim": int, "max_registers": int, "fast_math": lambda v: bool(int(v)), "touch_first": lambda v: bool(int(v))}
+    out = []
+    for item in text.split(";"):
+        opts = {}
+        for kv in filter(None, item.split(",")):
+            k, _, v = kv.partition("=")
+            if k not in kinds:
+                raise SystemExit(f"--variants: unknown option {k!r}; allowed: {', '.join(kinds)}")
+            opts[k] = kinds[k](v)
+        out.append(opts)
+    return out
+
+
+def time_solver(sol: DemSolver, a: GrainState, b: GrainState, n: int, args: argparse.Namespace) -> dict:
+    """Particle-steps per second of ``sol`` on the settled ``a`` (two warm-up steps untimed)."""
     st0 = sol.stats()
     steps = args.steps or int(np.clip(args.target_seconds * args.guess_rate / n, 20, 20000)) // 2 * 2
     sol.simulate(a, b, 2)  # compile / capture outside the timing
@@ -95,13 +98,39 @@ def run_size(n: int, args: argparse.Namespace) -> dict:
         "bytes_compulsory": comp,
         "bytes_gathers": gath,
         "list_bytes": st["list_bytes"],
-        "settle_seconds": t_settle,
         "dt": sol.dt,
     }
     if args.bandwidth:
         row["bandwidth_bound"] = args.bandwidth / comp
         row["fraction_of_bound"] = rate / row["bandwidth_bound"]
     return row
+
+
+def run_size(n: int, args: argparse.Namespace) -> list[dict]:
+    """Settle one lattice bed of ``n`` grains, then time each of ``args.variants`` on it."""
+    x, r, box = lattice_bed(n, spread=args.spread, seed=args.seed)
+    table = soybean_table()
+    s = GrainState.from_numpy(x, r, density=table.materials[0].density, precision=args.precision, device=args.device)
+    base = dict(precision=args.precision, device=args.device, max_neighbors=args.max_neighbors, skin=args.skin)
+    sol = DemSolver(DemSolver.Config(**base), table, box, s)
+    a, b = s, s.twin()
+    t0 = time.perf_counter()
+    for g, frac in SETTLE_STAGES:  # compact fast at high gravity, then relax it in stages
+        sol.gravity = (0.0, 0.0, -9.8 * g)
+        cur = sol.simulate(a, b, max(2, int(frac * args.settle_steps)))
+        a, b = (cur, b) if cur is a else (cur, a)
+        a.v.zero_()
+        a.w.zero_()
+    wp.synchronize_device(sol.device)
+    t_settle = time.perf_counter() - t0
+    rows = []
+    for k, opts in enumerate(args.variants):
+        if k or opts:  # a fresh solver per variant, on the same settled bed (history rebuilt from scratch)
+            sol = DemSolver(DemSolver.Config(**base, **opts), table, box, a)
+        row = time_solver(sol, a, b, n, args)
+        row.update(settle_seconds=t_settle, variant=opts)
+        rows.append(row)
+    return rows
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -120,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--card", choices=sorted(CARDS), default=None, help="take the memory bandwidth from this table")
     ap.add_argument("--bandwidth", type=float, default=None, help="memory bandwidth, B/s (overrides --card)")
     ap.add_argument("--json", default=None, help="write the results here")
+    ap.add_argument("--variants", default=None, help="solver code-generation variants timed on each bed, ';'-separated, "
+                    "e.g. 'block_dim=256;block_dim=128;max_registers=64;fast_math=1' (CUDA)")
     ap.add_argument("--test", action="store_true", help="tiny fast run (for the test suite)")
     args = ap.parse_args(argv)
     if hasattr(wp.config, "log_level"):
@@ -134,21 +165,24 @@ def main(argv: list[str] | None = None) -> int:
     if args.test:
         sizes, args.steps, args.settle_steps = [300], 20, 40
     args.guess_rate = 2e9 if dev.is_cuda else 3e6
+    args.variants = parse_variants(args.variants)
     print(f"device {dev} ({'CUDA' if dev.is_cuda else 'CPU, warp kernels on one core'}), {args.precision}")
-    head = f"{'n':>9} {'nbrs':>5} {'cont':>5} {'steps':>6} {'p-steps/s':>10} {'B/p-s':>6} {'gatherB':>7}"
+    head = f"{'variant':>24} {'n':>9} {'nbrs':>5} {'cont':>5} {'steps':>6} {'p-steps/s':>10} {'B/p-s':>6} {'gatherB':>7}"
     head += f" {'bound':>9} {'of bound':>8} {'rebuilds':>8}"
     print(head)
     rows = []
     for n in sizes:
-        row = run_size(n, args)
-        rows.append(row)
-        bound = f"{row['bandwidth_bound']:.2e}" if "bandwidth_bound" in row else "-"
-        frac = f"{row['fraction_of_bound']:.1%}" if "fraction_of_bound" in row else "-"
-        print(
-            f"{n:>9} {row['mean_neighbors']:>5.1f} {row['mean_contacts']:>5.2f} {row['steps']:>6} {row['particle_steps_per_s']:>10.3e} "
-            f"{row['bytes_compulsory']:>6.0f} {row['bytes_gathers']:>7.0f} {bound:>9} {frac:>8} {row['rebuilds_during_timing']:>8}",
-            flush=True,
-        )
+        for row in run_size(n, args):
+            rows.append(row)
+            bound = f"{row['bandwidth_bound']:.2e}" if "bandwidth_bound" in row else "-"
+            frac = f"{row['fraction_of_bound']:.1%}" if "fraction_of_bound" in row else "-"
+            name = ",".join(f"{k}={v}" for k, v in row["variant"].items()) or "default"
+            print(
+                f"{name:>24} {n:>9} {row['mean_neighbors']:>5.1f} {row['mean_contacts']:>5.2f} {row['steps']:>6} "
+                f"{row['particle_steps_per_s']:>10.3e} "
+                f"{row['bytes_compulsory']:>6.0f} {row['bytes_gathers']:>7.0f} {bound:>9} {frac:>8} {row['rebuilds_during_timing']:>8}",
+                flush=True,
+            )
     if args.json:
         out = {
             "device": str(dev),

@@ -64,6 +64,11 @@ def test_neighbor_list_is_complete_and_exact():
         p = sol.nl.pairs()
         got[p[:, 0], p[:, 1]] = True
         assert len(p) == int(want.sum()) and np.array_equal(got, want)
+        # touch_first: in every particle's slots the pairs touching at the rebuild come first
+        cnt, nbr = sol.nl.count.numpy(), sol.nl.nbr.numpy()
+        touch = dist < d["radius"][:, None] + d["radius"][None]
+        order_ok = [not np.any(np.diff(touch[i, nbr[: cnt[i], i]].astype(int)) > 0) for i in range(n)]
+        assert all(order_ok) and touch[~np.eye(n, dtype=bool)].sum() > 20  # touching pairs to order
     assert sol.stats()["rebuilds"] >= 6
 
 

@@ -20,6 +20,7 @@ def init_warp(device: str = "cpu") -> Any:
 
     if not _initialised:
         wp.config.log_level = logging.WARNING
+        wp.config.enable_backward = False  # no autodiff here: half the kernel compile time
         wp.init()
         _initialised = True
     if device.startswith("cuda") and not wp.is_cuda_available():

@@ -53,7 +53,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
     vec3 = wp.types.vector(3, scalar)
     quat = wp.types.quaternion(dtype=scalar)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def bore_flow(
         x_in: wp.array(dtype=vec3),
         v_in: wp.array(dtype=vec3),

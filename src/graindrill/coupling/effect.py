@@ -56,6 +56,9 @@ class GrainConfig:
                                                         doc="discharge angle a_t of spec eq. 13 for the conveyor report "
                                                             "(None: 90 - helix angle - grain-steel friction angle)")
     mesh_segments: int = param(48, lo=12, hi=512, doc="mesh segments per turn/circle of the machine's contact meshes")
+    block_dim: int = param(256, lo=32, hi=1024, doc="CUDA threads per block of the DEM step kernel (a multiple of 32)")
+    max_registers: int = param(0, lo=0, hi=255, doc="CUDA register cap per thread of the DEM step kernel (0: compiler's)")
+    fast_math: bool = param(False, doc="CUDA fast math in the DEM step kernel (approximate float32 division, square root)")
 
 
 def surface_height(z: np.ndarray, radius: np.ndarray) -> float:
@@ -143,7 +146,8 @@ class DemGrainEffect(Effect):
         self.substeps = 2 * max(1, int(math.ceil(h / (2.0 * dt_target) - 1e-9)))
         self.dt = h / self.substeps
         self.solver = DemSolver(DemSolver.Config(precision=cfg.precision, device=device, dt=self.dt, dt_safety=cfg.dt_safety,
-                                                 max_neighbors=cfg.max_neighbors, gravity=tuple(scene.physics.gravity)),
+                                                 max_neighbors=cfg.max_neighbors, gravity=tuple(scene.physics.gravity),
+                                                 block_dim=cfg.block_dim, max_registers=cfg.max_registers, fast_math=cfg.fast_math),
                                 table, walls, self.state, providers=[self.contact])
         hist = _remap_history(bed.history, old_to_new)
         self.solver.import_history(self.state, hist)

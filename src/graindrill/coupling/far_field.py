@@ -36,7 +36,7 @@ def load_kernel(scalar: Any) -> Any:
     grains with a positive load weight (m^2), ``p`` (Pa) read from a one-element array."""
     vec3 = wp.types.vector(3, scalar)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def apply_load(load_in: wp.array(dtype=scalar), p_in: wp.array(dtype=scalar), force_ext_out: wp.array(dtype=vec3)):
         i = wp.tid()
         w = load_in[i]

@@ -70,7 +70,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
             _axis_cell(x[2], lower[2], inv_cell, dims[2]),
         )
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def cell_keys(
         x_in: wp.array(dtype=vec3),
         lower: vec3,
@@ -84,32 +84,32 @@ def kernels(scalar: Any) -> SimpleNamespace:
         keys_out[i] = _spread(c[0]) | (_spread(c[1]) << 1) | (_spread(c[2]) << 2)
         ids_out[i] = i
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def inverse(perm_in: wp.array(dtype=wp.int32), inv_out: wp.array(dtype=wp.int32)):
         k = wp.tid()
         inv_out[perm_in[k]] = k
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def gather_vec3(perm_in: wp.array(dtype=wp.int32), a_in: wp.array(dtype=vec3), a_out: wp.array(dtype=vec3)):
         k = wp.tid()
         a_out[k] = a_in[perm_in[k]]
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def gather_scalar(perm_in: wp.array(dtype=wp.int32), a_in: wp.array(dtype=scalar), a_out: wp.array(dtype=scalar)):
         k = wp.tid()
         a_out[k] = a_in[perm_in[k]]
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def gather_int(perm_in: wp.array(dtype=wp.int32), a_in: wp.array(dtype=wp.int32), a_out: wp.array(dtype=wp.int32)):
         k = wp.tid()
         a_out[k] = a_in[perm_in[k]]
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def gather_rows(perm_in: wp.array(dtype=wp.int32), a_in: wp.array2d(dtype=vec3), a_out: wp.array2d(dtype=vec3)):
         s, k = wp.tid()
         a_out[s, k] = a_in[s, perm_in[k]]
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def permute_list(
         reorder: int,
         perm_in: wp.array(dtype=wp.int32),
@@ -143,7 +143,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
                     sp = -sp
                 spring_out[s, k] = sp
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def cell_ranges(
         keys_in: wp.array(dtype=wp.int32), n: int, dims: wp.vec3i, start_out: wp.array(dtype=wp.int32), end_out: wp.array(dtype=wp.int32)
     ):
@@ -159,7 +159,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         elif keys_in[k + 1] != key:
             end_out[lin] = k + 1
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def build(
         x_in: wp.array(dtype=vec3),
         radius_in: wp.array(dtype=scalar),
@@ -173,6 +173,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         end_in: wp.array(dtype=wp.int32),
         skin: scalar,
         capacity: int,
+        touch_first: int,
         old_count_in: wp.array(dtype=wp.int32),
         old_nbr_in: wp.array2d(dtype=wp.int32),
         old_mask_in: wp.array(dtype=wp.int32),
@@ -192,42 +193,48 @@ def kernels(scalar: Any) -> SimpleNamespace:
         m_old = old_mask_in[i]
         cnt = int(0)  # noqa: UP018 (warp: a typed, mutable loop variable)
         mask = int(0)  # noqa: UP018 (warp: a typed, mutable loop variable)
-        for dz in range(-1, 2):
-            cz = c[2] + dz
-            if cz < 0 or cz >= dims[2]:
-                continue
-            for dy in range(-1, 2):
-                cy = c[1] + dy
-                if cy < 0 or cy >= dims[1]:
+        for sweep in range(1 + touch_first):  # touching pairs first: the step kernel's warps diverge less
+            for dz in range(-1, 2):
+                cz = c[2] + dz
+                if cz < 0 or cz >= dims[2]:
                     continue
-                for dx in range(-1, 2):
-                    cx = c[0] + dx
-                    if cx < 0 or cx >= dims[0]:
+                for dy in range(-1, 2):
+                    cy = c[1] + dy
+                    if cy < 0 or cy >= dims[1]:
                         continue
-                    lin = (cz * dims[1] + cy) * dims[0] + cx
-                    st = start_in[lin]
-                    if st < 0:
-                        continue
-                    key = _spread(cx) | (_spread(cy) << 1) | (_spread(cz) << 2)
-                    if keys_in[st] != key:
-                        continue  # stale entry: the cell is empty now
-                    for k in range(st, end_in[lin]):
-                        j = k
-                        if reordered == 0:
-                            j = ids_in[k]
-                        if j == i:
+                    for dx in range(-1, 2):
+                        cx = c[0] + dx
+                        if cx < 0 or cx >= dims[0]:
                             continue
-                        d = x_in[j] - xi
-                        reach = ri + radius_in[j] + skin
-                        if wp.dot(d, d) < reach * reach:
-                            if cnt < capacity:
-                                nbr_out[cnt, i] = j
-                                for so in range(n_old):
-                                    if old_nbr_in[so, i] == j:
-                                        if (m_old & (1 << so)) != 0:
-                                            spring_out[cnt, i] = old_spring_in[so, i]
-                                            mask = mask | (1 << cnt)
-                            cnt += 1
+                        lin = (cz * dims[1] + cy) * dims[0] + cx
+                        st = start_in[lin]
+                        if st < 0:
+                            continue
+                        key = _spread(cx) | (_spread(cy) << 1) | (_spread(cz) << 2)
+                        if keys_in[st] != key:
+                            continue  # stale entry: the cell is empty now
+                        for k in range(st, end_in[lin]):
+                            j = k
+                            if reordered == 0:
+                                j = ids_in[k]
+                            if j == i:
+                                continue
+                            d = x_in[j] - xi
+                            reach = ri + radius_in[j] + skin
+                            d2 = wp.dot(d, d)
+                            touching = d2 < (ri + radius_in[j]) * (ri + radius_in[j])
+                            take = d2 < reach * reach
+                            if touch_first != 0:
+                                take = take and (touching == (sweep == 0))
+                            if take:
+                                if cnt < capacity:
+                                    nbr_out[cnt, i] = j
+                                    for so in range(n_old):
+                                        if old_nbr_in[so, i] == j:
+                                            if (m_old & (1 << so)) != 0:
+                                                spring_out[cnt, i] = old_spring_in[so, i]
+                                                mask = mask | (1 << cnt)
+                                cnt += 1
         if cnt > capacity:
             wp.atomic_add(flags_out, FLAG_OVERFLOW, cnt - capacity)
         wp.atomic_max(flags_out, FLAG_MAX_NEEDED, cnt)

@@ -60,13 +60,15 @@ def integrate_sphere(x: Any, v: Any, w: Any, f: Any, t: Any, roll: Any, m: Any, 
 
 
 @functools.cache
-def _kernels(scalar: Any) -> SimpleNamespace:
+def _kernels(scalar: Any, max_registers: int = 0, fast_math: bool = False) -> SimpleNamespace:
+    """The fused step kernel for one scalar type and CUDA code-generation choice."""
     vec3 = wp.types.vector(3, scalar)
     pvec = wp.types.vector(PAIR_WIDTH, scalar)
     wvec = wp.types.vector(WALL_PARAMS, scalar)
     half = scalar(0.5)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers or None,
+               module_options={"fast_math": True} if fast_math else None)
     def step(
         x_in: wp.array(dtype=vec3),
         v_in: wp.array(dtype=vec3),
@@ -240,6 +242,10 @@ class DemSolver:
         reorder: bool = param(True, doc="sort particles by grid cell at every neighbour rebuild")
         store_forces: bool = param(False, doc="keep per-particle contact force, torque and rolling magnitude (diagnostics)")
         max_cells: int = param(1 << 24, lo=1, doc="largest cell grid; cells grow when the bin would need more")
+        touch_first: bool = param(True, doc="list each particle's touching neighbours before the others at rebuilds (less warp divergence)")
+        block_dim: int = param(256, lo=32, hi=1024, doc="CUDA threads per block of the step kernel (a multiple of 32)")
+        max_registers: int = param(0, lo=0, hi=255, doc="CUDA register cap per thread of the step kernel (0: the compiler's choice)")
+        fast_math: bool = param(False, doc="CUDA fast math in the step kernel (approximate float32 division and square root)")
 
     def __init__(
         self,
@@ -258,7 +264,9 @@ class DemSolver:
         self.n = state.n
         self.scalar = scalar_type(config.precision)
         self.vec3 = state.vec3
-        self.k = _kernels(self.scalar)
+        if config.block_dim % 32:
+            raise InputError("grain.block_dim", config.block_dim, "a multiple of 32 in [32, 1024]")
+        self.k = _kernels(self.scalar, config.max_registers, config.fast_math)
         self.kn = nbr_kernels(self.scalar)
         host = state.to_numpy(order="index")
         mats = sorted(set(int(m) for m in host["material"]))
@@ -356,7 +364,7 @@ class DemSolver:
                     self.wall_kind, self.n_walls, self.wall_p, self.wall_mat, self.wall_mask, self.wall_spring,
                     nl.x_ref, self.scalar((0.5 * self.skin) ** 2), int(self.config.store_forces)],
             outputs=[state_out.x, state_out.v, state_out.w, nl.rebuild, self.force, self.torque, self.roll],
-            device=self.device,
+            device=self.device, block_dim=self.config.block_dim,
         )  # fmt: skip
 
     def simulate(self, a: GrainState, b: GrainState, n_steps: int, dt: float | None = None, graph: bool | None = None) -> GrainState:
@@ -420,7 +428,7 @@ class DemSolver:
         wp.launch(
             kn.build, n,
             inputs=[s.x, s.radius, reorder, nl.ids, nl.keys, gl, inv_cell, dims, nl.cell_start, nl.cell_end, self.scalar(self.skin),
-                    nl.capacity, nl.old_count, nl.old_nbr, nl.old_mask, nl.old_spring],
+                    nl.capacity, int(self.config.touch_first), nl.old_count, nl.old_nbr, nl.old_mask, nl.old_spring],
             outputs=[nl.count, nl.nbr, nl.mask, nl.spring, nl.x_ref, nl.flags], device=dev,
         )  # fmt: skip
         nl.rebuild.zero_()

@@ -53,7 +53,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
     pvec = wp.types.vector(PAIR_WIDTH, scalar)
     wvec = wp.types.vector(WALL_PARAMS, scalar)
 
-    @wp.kernel(module="unique")
+    @wp.kernel(module="unique", enable_backward=False)
     def grain_reduce(
         x_in: wp.array(dtype=vec3),
         v_in: wp.array(dtype=vec3),
