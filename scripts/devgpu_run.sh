@@ -32,8 +32,10 @@ for stage in "$@"; do
         timeout ${SWEEP_TIMEOUT:-200} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
           --set physics.timestep=1.6e-4 --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1; tail -3 "$OUT/sweep_$rpm.log"
       done ;;
-    stability)
-      timeout ${STAB_TIMEOUT:-540} python3 scripts/stability_report.py --device cuda --full-only --out "$OUT/stability_gpu.md" 2>&1 | tail -15 ;;
+    stability)  # the full cases; the record is appended per bound, so a stage stopped at its limit keeps the cases run
+      GRAINDRILL_STABILITY_RECORD="$OUT/stability_record.jsonl" GRAINDRILL_STABILITY_DEVICE=cuda timeout ${STAB_TIMEOUT:-540} \
+        python3 -m pytest tests/stability -q -m gpu -p no:cacheprovider -o addopts="-ra" --durations=0 ${STAB_K:+-k "$STAB_K"} \
+        > "$OUT/stability.log" 2>&1; tail -15 "$OUT/stability.log" ;;
     tradeoff)  # the 6 mm ladder (resumable: rerun the stage on the same warm machine to go on)
       timeout ${TRADE_TIMEOUT:-540} python3 scripts/tradeoff.py --gpu-ladder --wall-cost --out "$OUT/tradeoff" --base reference --card "$CARD" \
         --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 --md "$OUT/tradeoff.md" --png "$OUT/tradeoff.png" 2>&1 | tail -25 ;;

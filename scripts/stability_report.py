@@ -51,6 +51,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cache", default=None, help="bed cache kept between runs (default: a fresh one per run)")
     ap.add_argument("--full-only", action="store_true", help="with --device cuda: only the full (-m gpu) cases (a GPU machine "
                     "whose warp has no CPU compiler cannot run the cheap CPU ones)")
+    ap.add_argument("--card", default=None, help="the GPU's name (default: nvidia-smi's; give it with --record)")
+    ap.add_argument("--log", default=None, help="with --record: the pytest log of that run (for its summary line)")
     ap.add_argument("-k", default=None, help="only the tests matching this pytest -k expression")
     ap.add_argument("--record", default=None, help="format this JSON-lines record of an earlier run (GRAINDRILL_STABILITY_RECORD) "
                     "instead of running the suite")
@@ -68,7 +70,9 @@ def main(argv: list[str] | None = None) -> int:
         t0 = time.time()
         if args.record:
             record = Path(args.record)
-            proc = subprocess.CompletedProcess(cmd, 0, "(from the record of a full pytest run) passed", "")
+            text = Path(args.log).read_text() if args.log else "(from the record of a full pytest run) passed"
+            failed = " failed" in text or " error" in text
+            proc = subprocess.CompletedProcess(cmd, int(failed), text, "")
         else:
             proc = subprocess.run(cmd, cwd=ROOT, env=env, capture_output=True, text=True)
         wall = time.time() - t0
@@ -76,7 +80,7 @@ def main(argv: list[str] | None = None) -> int:
     tail = [line for line in proc.stdout.splitlines() if " passed" in line or " failed" in line or " error" in line]
     card = cpu_name()
     if args.device == "cuda":
-        card = gpu_name() + (" (full cases only)" if args.full_only else " (full cases); cheap cases on " + cpu_name())
+        card = (args.card or gpu_name()) + (" (full cases only)" if args.full_only else " (full cases); cheap cases on " + cpu_name())
     lines = ["# Stability suite", "",
              f"Ran on: **{card}**, {time.strftime('%Y-%m-%d')}; "
              + ("full cases on CUDA." if args.device == "cuda" else "full (`-m gpu`) cases not run: they need `--device cuda`."),
