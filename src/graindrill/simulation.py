@@ -118,8 +118,21 @@ class Simulation:
 
     def step(self) -> None:
         """One MuJoCo step with every effect's hooks around it."""
+        self.begin_step()
+        self.end_step()
+
+    def begin_step(self) -> None:
+        """First half of a step: controls, then each effect's ``prepare`` (if it has one). A batch
+        of worlds (:mod:`graindrill.coupling.batch`) runs the shared grain between the halves."""
         self.ctrl[self.actuator_ids] = self.targets(self.time)
         self.backend.set_ctrl(self.ctrl)
+        for e in self.effects:
+            prepare = getattr(e, "prepare", None)
+            if prepare is not None:
+                prepare(self)
+
+    def end_step(self) -> None:
+        """Second half of a step: each effect's ``before_step``, the MuJoCo step, ``after_step``, guards."""
         for e in self.effects:
             e.before_step(self)
         self.backend.step()
@@ -213,39 +226,58 @@ class Runner:
 
     def run(self) -> dict[str, Any]:
         sim = self.sim
-        n = sim.scene.n_steps
-        every = max(1, int(round(sim.scene.output.interval / sim.model.opt.timestep)))
-        summary_every = max(every, n // 20)
-        t0 = time.perf_counter()
         complete = False
+        self.t0 = time.perf_counter()
         try:
-            write_json_atomic(self.out_dir / "summary.json", self._summary(0.0, False))
-            first = self._row()
-            self.ts.write(first)
-            self._accumulate_drive(first)
-            for k in range(1, n + 1):
+            self.start()
+            for k in range(1, self.n + 1):
                 sim.step()
-                if k % every == 0 or k == n:
-                    row = self._row()
-                    self.ts.write(row)
-                    self._accumulate_drive(row)
-                    if self.progress:
-                        self.progress.update(sim.time, time.perf_counter() - t0)
-                if k % summary_every == 0:
-                    write_json_atomic(self.out_dir / "summary.json", self._summary(time.perf_counter() - t0, False))
+                self.record(k)
             complete = True
         except SimulationError as exc:  # a guard (or the solver) stopped the run: say so in summary.json
             sim.guards.stats["stopped"] = str(exc)
             raise
         finally:
-            wall = time.perf_counter() - t0
-            self.ts.close()
-            for e in sim.effects:
-                e.close()
-            summary = self._summary(wall, complete)
-            write_json_atomic(self.out_dir / "summary.json", summary)
+            summary = self.finish(complete)
+        return summary
+
+    # the three parts of run(), also driven in lock-step for a batch of worlds (graindrill.coupling.batch)
+    def start(self) -> None:
+        """Before the first step: the initial summary and row."""
+        sim = self.sim
+        self.n = sim.scene.n_steps
+        self.every = max(1, int(round(sim.scene.output.interval / sim.model.opt.timestep)))
+        self.summary_every = max(self.every, self.n // 20)
+        if not hasattr(self, "t0"):
+            self.t0 = time.perf_counter()
+        write_json_atomic(self.out_dir / "summary.json", self._summary(0.0, False))
+        first = self._row()
+        self.ts.write(first)
+        self._accumulate_drive(first)
+
+    def record(self, k: int) -> None:
+        """After step ``k`` (1-based): the row and the running summary when due."""
+        sim, n = self.sim, self.n
+        if k % self.every == 0 or k == n:
+            row = self._row()
+            self.ts.write(row)
+            self._accumulate_drive(row)
             if self.progress:
-                self.progress.done()
+                self.progress.update(sim.time, time.perf_counter() - self.t0)
+        if k % self.summary_every == 0:
+            write_json_atomic(self.out_dir / "summary.json", self._summary(time.perf_counter() - self.t0, False))
+
+    def finish(self, complete: bool) -> dict[str, Any]:
+        """Close the outputs and write the final summary (also after a stop); returns it."""
+        sim = self.sim
+        wall = time.perf_counter() - self.t0
+        self.ts.close()
+        for e in sim.effects:
+            e.close()
+        summary = self._summary(wall, complete)
+        write_json_atomic(self.out_dir / "summary.json", summary)
+        if self.progress:
+            self.progress.done()
         return summary
 
     def _steady(self) -> tuple[float, float]:

@@ -154,7 +154,7 @@ class ConveyorEffect(Effect):
         driven = sim.time - self.h >= self.drive_t - 1e-12
         p = self.params
         wp.launch(self.k.bore_flow, dim=s.n, device=s.device, inputs=[
-            s.x, s.v, s.mass, poses.x0, poses.q0, poses.v, poses.w, self.shell, sc(self.h), sc(p.shell_inner_radius),
+            s.x, s.v, s.mass, poses.x0, poses.q0, poses.v, poses.w, g.slot(self.shell), sc(self.h), sc(p.shell_inner_radius),
             sc(0.5 * p.shell_length), int(driven), self.acc])
         self.row_steps += 1
         if driven:

@@ -116,10 +116,14 @@ class DemGrainEffect(Effect):
         scalar = scalar_type(cfg.precision)
         steel = table.index("steel")
         parts = []
-        for body in ("shell", *ROTOR_NAMES):
+        for body in sorted(("shell", *ROTOR_NAMES), key=lambda b: sim.body_ids[b]):
             bid = sim.body_ids[body]
             for part in solids[body].parts:
                 parts.append({"vertices": part.vertices, "faces": part.faces, "body": bid, "material": steel})
+        self.parts = parts  # body-frame meshes, kept for a batch (graindrill.coupling.batch) to build its contact from
+        self.batch: Any = None  # the BatchedGrain this world's grain lives in (None: its own solver)
+        self.world = 0
+        self.offset = np.zeros(3)  # this world's translation into the batch's grain frame, m
         self.contact = MachineContact(parts, m.nbody, len(bed.x), scalar, device, slots=cfg.machine_slots)
         # remove the grain the buried machine occupies (the same mesh query as the contact)
         full = GrainState.from_numpy(bed.x, bed.radius, density=table.materials[0].density, precision=cfg.precision, device=device)
@@ -149,12 +153,12 @@ class DemGrainEffect(Effect):
         self.solver.import_history(self.state, hist)
         self.solver.request_rebuild()
         self.contact.weight = 1.0 / self.substeps
+        self.driver = SubstepDriver(self.solver, self.contact, self.state, self.state_b, self.substeps, self.dt)
         from graindrill.guards.grain import GrainGuard
 
         self.guard = GrainGuard(self, sim, scene.guards)  # overlap, domain, contact lists, energy (graindrill.guards)
         sim.guards.add(self.guard.check, self.guard.after_step, self.guard.start)
-        self._graph = None
-        self._warm = False
+        self.sim_nbody = m.nbody
         self.grain_seconds = 0.0
         self.contacts = 0
         self.wrench = np.zeros((m.nbody, 6))
@@ -211,11 +215,67 @@ class DemGrainEffect(Effect):
         else:
             d = sim.backend.sync_kinematics()
         v, w = body_origin_velocities(d, self.root)
-        self.contact.set_poses(d.xpos, d.xquat, v, w, self.com_local, sim.model.opt.timestep)
+        h = sim.model.opt.timestep
+        if self.batch is None:
+            self.contact.set_poses(d.xpos, d.xquat, v, w, self.com_local, h)
+        else:
+            self.contact.set_world_poses(self.world, d.xpos, d.xquat, v, w, self.com_local, h, self.offset)
         # the backend applies xfrc_applied at the COM of the step's start (Euler family) or, in
         # effect, mid-step (RK4's stages): take the body moments about the same point
         rk4 = sim.model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
-        self.contact.com_tau = 0.5 * sim.model.opt.timestep if rk4 else 0.0
+        self.contact.com_tau = 0.5 * h if rk4 else 0.0
+
+    def prepare(self, sim: Simulation) -> None:
+        """First half of a batched step (before the batch's shared substeps): stage this world's
+        body poses. A no-op for a world with its own solver (``before_step`` does it all)."""
+        if self.batch is not None:
+            self._upload_bodies(sim)
+
+    def before_step(self, sim: Simulation) -> None:
+        t0 = time.perf_counter()
+        if self.batch is None:
+            self._upload_bodies(sim)
+            self.driver.run()
+            self.wrench = self.contact.take_wrench()
+        else:  # the batch ran the substeps of every world: take this world's rows
+            nb = sim.model.nbody
+            self.wrench = self.batch.wrench[self.world * nb:(self.world + 1) * nb]
+        sim.xfrc[:] = self.wrench
+        sim.backend.set_xfrc_applied(sim.xfrc)
+        self.grain_seconds += time.perf_counter() - t0
+
+    def after_step(self, sim: Simulation) -> None:
+        pass
+
+    def slot(self, body: int) -> int:
+        """Index of MuJoCo body ``body`` of this world in the contact's pose and wrench arrays."""
+        return self.world * self.sim_nbody + body
+
+    def add_columns(self, sim: Simulation, row: dict[str, float]) -> None:
+        where = f"t = {sim.time:.4f} s" + (f" (batch world {self.world})" if self.batch is not None else "")
+        self.contacts = self.contact.check_flags(where, self.world)
+        if self.batch is not None:  # body frames at the row's qpos, as the grain guard's energy check leaves them in a run alone
+            sim.backend.sync_kinematics()  # overflow/deep flags: taken by this row's guard check
+        grain_wrench_columns(sim, self.wrench, row)
+        row["grain_contacts"] = float(self.contacts)
+
+    def summary(self) -> dict[str, Any]:
+        batch = {} if self.batch is None else {"batch": self.batch.info(self.world)}
+        return {**batch, "n_particles": self.n, "grain_dt_s": self.dt, "grain_substeps": self.substeps, "grain_seconds": self.grain_seconds,
+                "bed_seconds": self.bed_seconds, "bed": {k: v for k, v in self.bed_info.items() if isinstance(v, (int, float, str, bool))},
+                "particles_removed_at_machine": self.removed, "bed_surface_m": self.surface, "grain_energy_J": dict(self.guard.last)}
+
+
+class SubstepDriver:
+    """The DEM substeps of one MuJoCo step: ``substeps`` (even) solver steps of ``dt`` from
+    ``state`` through ``state_b`` back into ``state``, the contact's ``tau`` set per substep.
+    On CUDA the substeps replay as one graph, captured at the second call (kernels loaded)."""
+
+    def __init__(self, solver: Any, contact: Any, state: Any, state_b: Any, substeps: int, dt: float) -> None:
+        self.solver, self.contact, self.state, self.state_b = solver, contact, state, state_b
+        self.substeps, self.dt = substeps, dt
+        self._graph: Any = None
+        self._warm = False
 
     def _substeps(self) -> None:
         a, b = self.state, self.state_b
@@ -224,10 +284,10 @@ class DemGrainEffect(Effect):
             src, dst = (a, b) if k % 2 == 0 else (b, a)
             self.solver.step(src, dst, self.dt)
 
-    def before_step(self, sim: Simulation) -> None:
-        t0 = time.perf_counter()
-        self._upload_bodies(sim)
-        wp = self.wp
+    def run(self) -> None:
+        """Advance the bed one MuJoCo step (device work queued; no host sync of its own)."""
+        import warp as wp
+
         if self.solver.device.is_cuda and self._warm:
             if self._graph is None:  # kernels are loaded: capture this step's substeps once
                 with wp.ScopedCapture(device=self.solver.device) as cap:
@@ -237,23 +297,6 @@ class DemGrainEffect(Effect):
         else:
             self._substeps()
             self._warm = True
-        self.wrench = self.contact.take_wrench()
-        sim.xfrc[:] = self.wrench
-        sim.backend.set_xfrc_applied(sim.xfrc)
-        self.grain_seconds += time.perf_counter() - t0
-
-    def after_step(self, sim: Simulation) -> None:
-        pass
-
-    def add_columns(self, sim: Simulation, row: dict[str, float]) -> None:
-        self.contacts = self.contact.check_flags(f"t = {sim.time:.4f} s")  # overflow/deep flags: taken by this row's guard check
-        grain_wrench_columns(sim, self.wrench, row)
-        row["grain_contacts"] = float(self.contacts)
-
-    def summary(self) -> dict[str, Any]:
-        return {"n_particles": self.n, "grain_dt_s": self.dt, "grain_substeps": self.substeps, "grain_seconds": self.grain_seconds,
-                "bed_seconds": self.bed_seconds, "bed": {k: v for k, v in self.bed_info.items() if isinstance(v, (int, float, str, bool))},
-                "particles_removed_at_machine": self.removed, "bed_surface_m": self.surface, "grain_energy_J": dict(self.guard.last)}
 
 
 def load_particles(path: str, params: Any) -> Any:

@@ -124,12 +124,14 @@ def part_contact(
     body_force_out: Any,
     body_torque_out: Any,
     flags_out: wp.array(dtype=wp.int32),
+    fbase: int,
 ):
     """Contact of particle ``i`` (centre ``xi``, radius ``r``; ``local`` in the body frame)
     with part ``p`` of body ``b`` at pose (``q``, ``X``), angular velocity ``wb``, origin
     velocity ``vb``; ``com_ref`` (world) is the body's centre of mass where the backend applies
     the wrench. Updates the particle's history slot of this part and the body's wrench
-    accumulators; returns (hit, force on i, torque on i about its centre, rolling magnitude)."""
+    accumulators (body slot ``b``) and its world's flags (from ``fbase``); returns (hit, force on i,
+    torque on i about its centre, rolling magnitude). ``p`` is the part's index in its world."""
     zero = type(r)(0.0)
     z3 = type(xi)(zero, zero, zero)
     rf = wp.float32(r)
@@ -159,8 +161,8 @@ def part_contact(
             n_local = -n_local
         delta = r + d
         if d > r:
-            wp.atomic_add(flags_out, FLAG_DEEP, 1)
-    wp.atomic_max(flags_out, FLAG_OVERLAP, wp.min(int(delta / r * type(r)(OVERLAP_SCALE)), 1048575) * 32 + p)
+            wp.atomic_add(flags_out, fbase + FLAG_DEEP, 1)
+    wp.atomic_max(flags_out, fbase + FLAG_OVERLAP, wp.min(int(delta / r * type(r)(OVERLAP_SCALE)), 1048575) * 32 + p)
     n = wp.quat_rotate(q, n_local)
     c = X + wp.quat_rotate(q, cp)
     arm = c - xi
@@ -173,13 +175,13 @@ def part_contact(
         slot = free
         slot_part[i, slot] = p
     else:
-        wp.atomic_add(flags_out, FLAG_SLOT_OVERFLOW, 1)
+        wp.atomic_add(flags_out, fbase + FLAG_SLOT_OVERFLOW, 1)
     f, spring_new, fn = contact.hertz_mindlin(n, delta, v_rel, spring, dt, pp[0], pp[1], r, mi, pp[2], pp[3], clamp)
     if slot >= 0:
         slot_spring[i, slot] = spring_new
     wp.atomic_add(body_force_out, b, -f * weight)
     wp.atomic_add(body_torque_out, b, wp.cross(c - com_ref, -f) * weight)
-    wp.atomic_add(flags_out, FLAG_CONTACTS, 1)
+    wp.atomic_add(flags_out, fbase + FLAG_CONTACTS, 1)
     return int(1), f, wp.cross(arm, f), contact.rolling_magnitude(pp[4], fn, wp.length(arm))
 
 
@@ -198,18 +200,22 @@ def kernels(scalar: Any) -> SimpleNamespace:
         radius_in: wp.array(dtype=scalar),
         mass_in: wp.array(dtype=scalar),
         material_in: wp.array(dtype=wp.int32),
+        pid_in: wp.array(dtype=wp.int32),
+        world_of_pid_in: wp.array(dtype=wp.int32),
+        nworld: int,
         pairs_in: wp.array(dtype=pvec),
         n_mat: int,
         part_mesh_in: wp.array(dtype=wp.uint64),
         part_mat_in: wp.array(dtype=wp.int32),
         part_lo_in: wp.array(dtype=wp.vec3f),
         part_hi_in: wp.array(dtype=wp.vec3f),
+        part_local_in: wp.array(dtype=wp.int32),
         cbody_in: wp.array(dtype=wp.int32),
         cbody_first_in: wp.array(dtype=wp.int32),
+        world_cbody_first_in: wp.array(dtype=wp.int32),
         cap_a_in: wp.array(dtype=vec3),
         cap_b_in: wp.array(dtype=vec3),
         cap_r_in: wp.array(dtype=scalar),
-        n_cbodies: int,
         body_x0_in: wp.array(dtype=vec3),
         body_q0_in: wp.array(dtype=quat),
         body_v_in: wp.array(dtype=vec3),
@@ -238,7 +244,11 @@ def kernels(scalar: Any) -> SimpleNamespace:
         t_acc = vec3(zero, zero, zero)
         roll = zero
         touched = int(0)
-        for k in range(n_cbodies):
+        world = int(0)
+        if nworld > 1:  # parallel worlds: only this particle's own world's bodies
+            world = world_of_pid_in[pid_in[i]]
+        fbase = world * N_FLAGS
+        for k in range(world_cbody_first_in[world], world_cbody_first_in[world + 1]):
             # cheap reject: the body's swept bounding capsule for this MuJoCo step (world frame)
             if segment_distance(xi, cap_a_in[k], cap_b_in[k]) > cap_r_in[k] + r:
                 continue
@@ -257,15 +267,16 @@ def kernels(scalar: Any) -> SimpleNamespace:
                 qc = wp.mul(wp.quat_from_axis_angle(wp.normalize(wb), ang_c), qc)
             com_ref = body_x0_in[b] + body_v_in[b] * com_tau + wp.quat_rotate(qc, body_com_in[b])
             for p in range(cbody_first_in[k], cbody_first_in[k + 1]):
+                pl = part_local_in[p]
                 hit, f, tq, rl = part_contact(
-                    i, p, b, xi, r, local, q, X, wb, v_in[i], w_in[i], mass_in[i], pairs_in[material_in[i] * n_mat + part_mat_in[p]],
+                    i, pl, b, xi, r, local, q, X, wb, v_in[i], w_in[i], mass_in[i], pairs_in[material_in[i] * n_mat + part_mat_in[p]],
                     part_mesh_in[p], part_lo_in[p], part_hi_in[p], body_v_in[b], com_ref, dt, weight, clamp, n_slots,
-                    slot_part, slot_spring, body_force_out, body_torque_out, flags_out)
+                    slot_part, slot_spring, body_force_out, body_torque_out, flags_out, fbase)
                 if hit != 0:
                     f_acc = f_acc + f
                     t_acc = t_acc + tq
                     roll = roll + rl
-                    touched = touched | (1 << p)
+                    touched = touched | (1 << pl)
         # forget parts no longer touched
         for s in range(n_slots):
             sp = slot_part[i, s]
@@ -324,20 +335,21 @@ def kernels(scalar: Any) -> SimpleNamespace:
 class BodyPoses:
     """Device arrays of the machine bodies' state at the start of a MuJoCo step.
 
-    Shapes (nbody,): ``x0`` body-frame origin (world, m), ``q0`` orientation (warp quat,
-    x,y,z,w), ``v`` origin velocity (world, m/s), ``w`` angular velocity (world, rad/s),
-    ``com`` centre of mass in the body frame (m). Index = MuJoCo body id.
+    Shapes (nslot,), ``nslot = nworld * nbody``, slot ``world * nbody + b`` for MuJoCo body
+    id ``b`` of world ``world``: ``x0`` body-frame origin (grain frame, m: the world's MuJoCo
+    frame plus its offset), ``q0`` orientation (warp quat, x,y,z,w), ``v`` origin velocity (m/s),
+    ``w`` angular velocity (rad/s), ``com`` centre of mass in the body frame (m).
     """
 
-    def __init__(self, nbody: int, scalar: Any, device: Any) -> None:
+    def __init__(self, nslot: int, scalar: Any, device: Any) -> None:
         k = kernels(scalar)
         z = dict(device=device)
-        self.nbody = nbody
-        self.x0 = wp.zeros(nbody, dtype=k.vec3, **z)
-        self.q0 = wp.zeros(nbody, dtype=k.quat, **z)
-        self.v = wp.zeros(nbody, dtype=k.vec3, **z)
-        self.w = wp.zeros(nbody, dtype=k.vec3, **z)
-        self.com = wp.zeros(nbody, dtype=k.vec3, **z)
+        self.nbody = nslot
+        self.x0 = wp.zeros(nslot, dtype=k.vec3, **z)
+        self.q0 = wp.zeros(nslot, dtype=k.quat, **z)
+        self.v = wp.zeros(nslot, dtype=k.vec3, **z)
+        self.w = wp.zeros(nslot, dtype=k.vec3, **z)
+        self.com = wp.zeros(nslot, dtype=k.vec3, **z)
         self._np = np.float32 if scalar == wp.float32 else np.float64
 
     def set_numpy(self, x0: np.ndarray, q0_wxyz: np.ndarray, v: np.ndarray, w: np.ndarray, com: "np.ndarray | None" = None) -> None:
@@ -352,17 +364,36 @@ class BodyPoses:
 
 
 class MachineContact:
-    """Contact provider: grain against the machine's part meshes; per-body wrench sums."""
+    """Contact provider: grain against the machine's part meshes; per-body wrench sums.
+
+    With ``nworld > 1`` (parallel worlds in one bed, :mod:`graindrill.coupling.batch`) each part
+    belongs to a world (its dict's ``world``), a particle's world is ``world_of_pid[pid]``, and
+    the particle meets only its own world's parts; poses, wrenches and flags are per world.
+    """
 
     def __init__(self, parts: "list[dict[str, Any]]", nbody: int, n_particles: int,
-                 scalar: Any, device: Any, slots: int = 4, clamp: bool = False) -> None:
+                 scalar: Any, device: Any, slots: int = 4, clamp: bool = False,
+                 nworld: int = 1, world_of_pid: "np.ndarray | None" = None) -> None:
         """``parts``: dicts with ``vertices`` (V,3) and ``faces`` (F,3) in the body frame, ``body``
-        (MuJoCo body id) and ``material`` (material-table id). ``slots``: history slots per particle."""
-        if len(parts) > 31:
-            raise ValueError("at most 31 machine parts")
+        (MuJoCo body id), ``material`` (material-table id) and optionally ``world`` (default 0).
+        ``slots``: history slots per particle. ``world_of_pid``: (n_particles,) world of each
+        permanent particle id (needed when ``nworld > 1``)."""
+        if nworld < 1:
+            raise ValueError(f"nworld = {nworld}: at least one world")
         self.k = kernels(scalar)
         self.scalar, self.device = scalar, device
+        self.nworld, self.nbody = nworld, nbody
         z = dict(device=device)
+        pw = np.array([p.get("world", 0) for p in parts], dtype=np.int64)
+        pb = np.array([p["body"] for p in parts], dtype=np.int64)
+        if np.any((pw < 0) | (pw >= nworld)):
+            raise ValueError(f"part worlds must lie in [0, {nworld - 1}]")
+        key = pw * nbody + pb
+        if np.any(np.diff(key) < 0):
+            raise ValueError("parts must be grouped by world, then by body, in increasing body id")
+        counts = np.bincount(pw, minlength=nworld)
+        if counts.max(initial=0) > 31:
+            raise ValueError("at most 31 machine parts per world")
         self.meshes = []
         lo, hi = [], []
         for part in parts:
@@ -372,12 +403,13 @@ class MachineContact:
             lo.append(v.min(axis=0))
             hi.append(v.max(axis=0))
         self.n_parts = len(parts)
-        self.part_body_np = np.array([p["body"] for p in parts], dtype=np.int32)
-        if np.any(np.diff(self.part_body_np) < 0):
-            raise ValueError("parts must be grouped by body, in increasing body id")
-        cb, first = np.unique(self.part_body_np, return_index=True)
+        world_part_first = np.concatenate([[0], np.cumsum(counts)])
+        part_local = (np.arange(self.n_parts) - world_part_first[pw]).astype(np.int32)
+        self.part_body_np = key.astype(np.int32)  # the body slot of each part
+        cb, first = np.unique(key, return_index=True)
         self.cbody_np = cb.astype(np.int32)
         self.cbody_first = np.append(first, self.n_parts).astype(np.int32)
+        self.world_cbody_first = np.searchsorted(cb // nbody, np.arange(nworld + 1)).astype(np.int32)
         # each body's bounding capsule in its own frame: the x extent and the largest radius
         self.cap_local = []
         for k in range(len(cb)):
@@ -385,15 +417,26 @@ class MachineContact:
             self.cap_local.append((v[:, 0].min(), v[:, 0].max(), float(np.hypot(v[:, 1], v[:, 2]).max())))
         self.part_mesh = wp.array(np.array([m.id for m in self.meshes], dtype=np.uint64), dtype=wp.uint64, **z)
         self.part_body = wp.array(self.part_body_np, dtype=wp.int32, **z)
+        self.part_local = wp.array(part_local, dtype=wp.int32, **z)
         self.part_mat = wp.array(np.array([p["material"] for p in parts], dtype=np.int32), dtype=wp.int32, **z)
         self.part_lo = wp.array(np.array(lo), dtype=wp.vec3f, **z)
         self.part_hi = wp.array(np.array(hi), dtype=wp.vec3f, **z)
-        self.poses = BodyPoses(nbody, scalar, device)
+        nslot = nworld * nbody
+        self.poses = BodyPoses(nslot, scalar, device)
+        self._host = {"x0": np.zeros((nslot, 3)), "q0": np.tile([1.0, 0.0, 0.0, 0.0], (nslot, 1)),
+                      "v": np.zeros((nslot, 3)), "w": np.zeros((nslot, 3)), "com": np.zeros((nslot, 3))}
+        self._cap_host = np.zeros((len(cb), 7))
+        self._cap_host[:, 6] = 1e30  # no reject until set
         self.cbody = wp.array(self.cbody_np, dtype=wp.int32, **z)
         self.cbody_first_w = wp.array(self.cbody_first, dtype=wp.int32, **z)
+        self.world_cbody_first_w = wp.array(self.world_cbody_first, dtype=wp.int32, **z)
         self.cap_a = wp.zeros(len(cb), dtype=self.k.vec3, **z)
         self.cap_b = wp.zeros(len(cb), dtype=self.k.vec3, **z)
         self.cap_r = wp.full(len(cb), 1e30, dtype=scalar, **z)  # no reject until set_poses
+        wop = np.zeros(max(n_particles, 1), dtype=np.int32) if world_of_pid is None else np.asarray(world_of_pid, dtype=np.int32)
+        if nworld > 1 and (len(wop) != n_particles or np.any((wop < 0) | (wop >= nworld))):
+            raise ValueError(f"world_of_pid: {n_particles} world ids in [0, {nworld - 1}]")
+        self.world_of_pid = wp.array(wop, dtype=wp.int32, **z)
         self.horizon = 0.0  # time the poses are carried over (one MuJoCo step), s
         self.n_slots = slots
         n = max(n_particles, 1)
@@ -401,9 +444,9 @@ class MachineContact:
         self.slot_spring = wp.zeros((n, slots), dtype=self.k.vec3, **z)
         self._scr_part = wp.full((n, slots), -1, dtype=wp.int32, **z)
         self._scr_spring = wp.zeros((n, slots), dtype=self.k.vec3, **z)
-        self.body_force = wp.zeros(nbody, dtype=self.k.vec3, **z)
-        self.body_torque = wp.zeros(nbody, dtype=self.k.vec3, **z)
-        self.flags = wp.zeros(N_FLAGS, dtype=wp.int32, **z)
+        self.body_force = wp.zeros(nslot, dtype=self.k.vec3, **z)
+        self.body_torque = wp.zeros(nslot, dtype=self.k.vec3, **z)
+        self.flags = wp.zeros(nworld * N_FLAGS, dtype=wp.int32, **z)
         self.clamp = int(clamp)
         self.tau = 0.0       # time since the start of the MuJoCo step, s (set per substep)
         self.com_tau = 0.0   # time into the step of the COM the body moments are taken about, s
@@ -414,9 +457,10 @@ class MachineContact:
         if state.n == 0:
             return
         wp.launch(self.k.machine_contact, dim=state.n, device=self.device, inputs=[
-            state.x, state.v, state.w, state.radius, state.mass, state.material, solver.pairs, solver.table.n,
-            self.part_mesh, self.part_mat, self.part_lo, self.part_hi,
-            self.cbody, self.cbody_first_w, self.cap_a, self.cap_b, self.cap_r, len(self.cbody_np),
+            state.x, state.v, state.w, state.radius, state.mass, state.material, state.pid, self.world_of_pid, self.nworld,
+            solver.pairs, solver.table.n,
+            self.part_mesh, self.part_mat, self.part_lo, self.part_hi, self.part_local,
+            self.cbody, self.cbody_first_w, self.world_cbody_first_w, self.cap_a, self.cap_b, self.cap_r,
             self.poses.x0, self.poses.q0, self.poses.v, self.poses.w, self.poses.com,
             self.scalar(self.tau), self.scalar(self.com_tau), self.scalar(dt), self.scalar(self.weight), self.clamp, self.n_slots,
             self.slot_part, self.slot_spring,
@@ -431,52 +475,73 @@ class MachineContact:
 
     def set_poses(self, x0: np.ndarray, q0_wxyz: np.ndarray, v: np.ndarray, w: np.ndarray, com: np.ndarray, horizon: float) -> None:
         """Bodies' state at the start of a MuJoCo step (see :class:`BodyPoses`), and each
-        body's bounding capsule swept over ``horizon`` seconds (world frame)."""
-        self.poses.set_numpy(x0, q0_wxyz, v, w, com)
+        body's bounding capsule swept over ``horizon`` seconds (world frame); one world."""
+        self.set_world_poses(0, x0, q0_wxyz, v, w, com, horizon)
+        self.upload()
+
+    def set_world_poses(self, world: int, x0: np.ndarray, q0_wxyz: np.ndarray, v: np.ndarray, w: np.ndarray,
+                        com: np.ndarray, horizon: float, offset: "np.ndarray | None" = None) -> None:
+        """Stage world ``world``'s bodies (MuJoCo arrays of shape (nbody, ...), its own frame;
+        ``offset`` (m) moves them into the grain frame) for the next :meth:`upload`."""
+        nb = self.nbody
+        sl = slice(world * nb, (world + 1) * nb)
+        h = self._host
+        x0 = np.asarray(x0, dtype=np.float64) + (0.0 if offset is None else np.asarray(offset, dtype=np.float64))
+        h["x0"][sl], h["q0"][sl], h["v"][sl], h["w"][sl], h["com"][sl] = x0, q0_wxyz, v, w, com
         self.horizon = horizon
-        a, bb, rr = [], [], []
-        for k, b in enumerate(self.cbody_np):
+        for k in range(self.world_cbody_first[world], self.world_cbody_first[world + 1]):
+            b = int(self.cbody_np[k]) - world * nb
             x_lo, x_hi, rad = self.cap_local[k]
             qw, qx, qy, qz = q0_wxyz[b] / np.linalg.norm(q0_wxyz[b])
             axis = np.array([1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy + qw * qz), 2 * (qx * qz - qw * qy)])
-            a.append(x0[b] + axis * x_lo)
-            bb.append(x0[b] + axis * x_hi)
             reach = max(abs(x_lo), abs(x_hi), rad) * 1.5
             sweep = (np.linalg.norm(v[b]) + np.linalg.norm(w[b]) * reach) * horizon
-            rr.append(rad + sweep + 1e-6)
+            self._cap_host[k] = [*(x0[b] + axis * x_lo), *(x0[b] + axis * x_hi), rad + sweep + 1e-6]
+
+    def upload(self) -> None:
+        """Copy every world's staged poses and capsules to the device."""
+        h = self._host
+        self.poses.set_numpy(h["x0"], h["q0"], h["v"], h["w"], h["com"])
         f = self.poses._np
-        self.cap_a.assign(np.array(a, dtype=f))
-        self.cap_b.assign(np.array(bb, dtype=f))
-        self.cap_r.assign(np.array(rr, dtype=f))
+        self.cap_a.assign(self._cap_host[:, 0:3].astype(f))
+        self.cap_b.assign(self._cap_host[:, 3:6].astype(f))
+        self.cap_r.assign(self._cap_host[:, 6].astype(f))
 
     def clear_of_machine(self, state: Any) -> np.ndarray:
-        """Boolean mask (host) of the particles of ``state`` that touch no part at the current poses."""
+        """Boolean mask (host) of the particles of ``state`` that touch no part at the current poses (one world)."""
+        if self.nworld != 1:
+            raise ValueError("clear_of_machine: one world only (clear each world's bed before batching)")
         out = wp.zeros(state.n, dtype=wp.int32, device=self.device)
         wp.launch(self.k.overlap_mask, dim=state.n, device=self.device,
                   inputs=[state.x, state.radius, self.part_mesh, self.part_body, self.n_parts, self.poses.x0, self.poses.q0, out])
         return out.numpy().astype(bool)
 
     def take_wrench(self) -> np.ndarray:
-        """The accumulated wrench per body, (nbody, 6) force then torque (world, N and N m),
-        and reset the accumulators."""
+        """The accumulated wrench per body slot, (nworld * nbody, 6) force then torque (world, N
+        and N m; rows ``world * nbody + b``), and reset the accumulators."""
         out = np.concatenate([self.body_force.numpy(), self.body_torque.numpy()], axis=1).astype(np.float64)
         self.body_force.zero_()
         self.body_torque.zero_()
         return out
 
-    def take_flags(self) -> np.ndarray:
-        """Host copy of the flags (see ``FLAG_*``); resets all but the contact count (which
-        :meth:`check_flags` reads and resets at output rows). Used by the run-time guards."""
-        f = self.flags.numpy().copy()  # a CPU array's numpy() is a view
-        keep = np.zeros(N_FLAGS, dtype=np.int32)
-        keep[FLAG_CONTACTS] = f[FLAG_CONTACTS]
-        self.flags.assign(keep)
+    def take_flags(self, world: int = 0) -> np.ndarray:
+        """Host copy of world ``world``'s flags (see ``FLAG_*``); resets all but the contact count
+        (which :meth:`check_flags` reads and resets at output rows). Used by the run-time guards."""
+        all_f = self.flags.numpy().copy()  # a CPU array's numpy() is a view
+        sl = slice(world * N_FLAGS, (world + 1) * N_FLAGS)
+        f = all_f[sl].copy()
+        all_f[sl] = 0
+        all_f[world * N_FLAGS + FLAG_CONTACTS] = f[FLAG_CONTACTS]
+        self.flags.assign(all_f)
         return f
 
-    def check_flags(self, where: str) -> int:
-        """Raise on slot overflow or deep penetration; return and reset the contact count."""
-        f = self.flags.numpy().copy()  # a CPU array's numpy() is a view
-        self.flags.zero_()
+    def check_flags(self, where: str, world: int = 0) -> int:
+        """Raise on slot overflow or deep penetration in world ``world``; return and reset its contact count."""
+        all_f = self.flags.numpy().copy()  # a CPU array's numpy() is a view
+        sl = slice(world * N_FLAGS, (world + 1) * N_FLAGS)
+        f = all_f[sl].copy()
+        all_f[sl] = 0
+        self.flags.assign(all_f)
         if f[FLAG_SLOT_OVERFLOW] > 0:
             raise SimulationError(f"{where}: {f[FLAG_SLOT_OVERFLOW]} grain-machine contacts found no free history slot; "
                                   "raise grain.machine_slots")

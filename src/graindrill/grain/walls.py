@@ -82,7 +82,65 @@ class CylinderBin:
         return np.linalg.norm(xy - np.asarray(self.center), axis=-1) <= self.radius - margin
 
 
-Bin = BoxBin | CylinderBin
+@dataclasses.dataclass(frozen=True)
+class TiledBin:
+    """``nworld`` copies of one bin side by side along x, ``pitch`` m apart (parallel worlds).
+
+    World ``w`` is ``base`` translated by ``(w * pitch, 0, 0)``. A particle's world, for the
+    walls, follows from its x: ``floor((x - origin) / pitch)`` clamped to ``[0, nworld - 1]``
+    with ``origin`` half a gap below the base bin's lower x, so a particle meets only its own
+    world's walls as long as it stays within half a gap of them (the pitch leaves several
+    neighbour cells between worlds, so the grain of two worlds never interacts either). Packed
+    into the unused tail of the base bin's parameters (``p[5:8]`` = origin, pitch, nworld): the
+    solver's wall loop runs unchanged.
+    """
+
+    base: BoxBin | CylinderBin = dataclasses.field(default_factory=BoxBin)
+    nworld: int = param(1, lo=1, doc="number of worlds")
+    pitch: float = param(1.0, unit="m", lo=0.0, lo_open=True, doc="distance between neighbouring worlds along x")
+
+    def check(self, prefix: str = "", source: str | None = None) -> None:
+        validate(self.base, prefix + "base.", source)
+        lo, hi = self.base.bounds()
+        if not self.pitch > hi[0] - lo[0]:
+            raise InputError(prefix + "pitch", self.pitch, f"> the bin's x extent {hi[0] - lo[0]:g} m", source)
+
+    @property
+    def kind(self) -> int:
+        return self.base.kind
+
+    @property
+    def n_walls(self) -> int:
+        return self.base.n_walls
+
+    @property
+    def material(self) -> str:
+        return self.base.material
+
+    @property
+    def height(self) -> float:
+        return self.base.height
+
+    def offset(self, world: int) -> np.ndarray:
+        """Translation of world ``world`` from the base bin, m."""
+        return np.array([world * self.pitch, 0.0, 0.0])
+
+    def pack(self) -> np.ndarray:
+        p = self.base.pack()
+        lo, hi = self.base.bounds()
+        p[5:8] = [lo[0] - 0.5 * (self.pitch - (hi[0] - lo[0])), self.pitch, float(self.nworld)]
+        return p
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        lo, hi = self.base.bounds()
+        return lo, hi + self.offset(self.nworld - 1)
+
+    def floor_area(self) -> float:
+        """Floor area of one world's bin, m2."""
+        return self.base.floor_area()
+
+
+Bin = BoxBin | CylinderBin | TiledBin
 
 
 def check_bin(b: Bin, prefix: str = "grain.bin.") -> None:
@@ -94,31 +152,36 @@ def wall_geometry(kind: int, p: Any, k: int, x: Any):
     """Wall ``k`` of a bin: (unit normal from the particle towards the wall, centre-to-wall distance).
 
     Box walls: 0 floor, 1 x-lo, 2 x-hi, 3 y-lo, 4 y-hi. Cylinder: 0 floor, 1 side.
-    The distance is positive inside the bin.
+    The distance is positive inside the bin. Tiled worlds (``p[7] > 1``, :class:`TiledBin`):
+    ``x`` is first brought back into world 0 by its own world's offset.
     """
     zero = type(x[0])(0.0)
     one = type(x[0])(1.0)
-    n = type(x)(zero, zero, -one)
-    dist = x[2] - p[4]
+    xs = x
+    if p[7] > one:
+        world = wp.clamp(int(wp.floor((x[0] - p[5]) / p[6])), 0, int(p[7]) - 1)
+        xs = type(x)(x[0] - type(x[0])(world) * p[6], x[1], x[2])
+    n = type(xs)(zero, zero, -one)
+    dist = xs[2] - p[4]
     if kind == 2:
-        dist = x[2] - p[3]
+        dist = xs[2] - p[3]
         if k == 1:
-            rho = type(x)(x[0] - p[0], x[1] - p[1], zero)
+            rho = type(xs)(xs[0] - p[0], xs[1] - p[1], zero)
             rl = wp.length(rho)
             dist = p[2] - rl
-            n = type(x)(one, zero, zero)
+            n = type(xs)(one, zero, zero)
             if rl > zero:
                 n = rho / rl
     elif k == 1:
-        n = type(x)(-one, zero, zero)
-        dist = x[0] - p[0]
+        n = type(xs)(-one, zero, zero)
+        dist = xs[0] - p[0]
     elif k == 2:
-        n = type(x)(one, zero, zero)
-        dist = p[2] - x[0]
+        n = type(xs)(one, zero, zero)
+        dist = p[2] - xs[0]
     elif k == 3:
-        n = type(x)(zero, -one, zero)
-        dist = x[1] - p[1]
+        n = type(xs)(zero, -one, zero)
+        dist = xs[1] - p[1]
     elif k == 4:
-        n = type(x)(zero, one, zero)
-        dist = p[3] - x[1]
+        n = type(xs)(zero, one, zero)
+        dist = p[3] - xs[1]
     return n, dist
