@@ -158,3 +158,21 @@ def test_bad_batches_give_one_clear_error(bed_file):
         BatchedGrain([a, b])
     with pytest.raises(InputError, match="pitch"):
         TiledBin(base=BoxBin(), nworld=2, pitch=0.05).check()
+
+
+def test_experiment_batch_runs_groups_as_worlds(bed_file, tmp_path):
+    """``Batch.run(batch=True)`` runs two dem groups as one batch of 2 worlds (mode "worlds"),
+    each writing its own timeseries.csv / summary.json; an rft group stays sequential and says why."""
+    from graindrill.experiments.groups import SINGLE_FACTOR
+    from graindrill.experiments.runner import Batch, GroupRun
+    from graindrill.scene import scene_from_dict
+
+    runs = [GroupRun(g, scene_from_dict(tiny_scene(bed_file, rpm)), tmp_path / g.name)
+            for g, rpm in zip(SINGLE_FACTOR[2:4], (180.0, 240.0))]
+    b = Batch("k", runs)
+    out = b.run(progress=False, batch=True)
+    assert b.mode == "worlds" and [s["batch"]["world"] for s in out] == [0, 1]
+    assert all(s["complete"] and (r.out_dir / "timeseries.csv").is_file() for s, r in zip(out, runs))
+    rft = Batch("k", [GroupRun(g, scene_from_dict({"name": "r", "duration": 0.01, "effects": {"grain": "rft"}}), tmp_path / ("r" + g.name))
+                      for g in SINGLE_FACTOR[:2]])
+    assert rft._why_sequential(rft.runs) is not None

@@ -57,6 +57,16 @@ def _grain_effect(sim: Simulation) -> Any:
     return next((e for e in sim.effects if isinstance(e, DemGrainEffect)), None)
 
 
+def detach_grain_guard(sim: Simulation) -> None:
+    """Take the dem effect's grain guard (energy, overlap, domain, contact lists) out of ``sim``'s
+    guards, as a batch does (also used by scripts/bench_batch.py so that its sequential runs do
+    the same guard work as the batched ones)."""
+    e = _grain_effect(sim)
+    g = sim.guards
+    g.checks = [c for c in g.checks if getattr(c, "__self__", None) is not e.guard]
+    g.step_hooks = [c for c in g.step_hooks if getattr(c, "__self__", None) is not e.guard]
+
+
 class BatchedGrain:
     """The grain of ``sims`` (built, not yet stepped) as parallel worlds of one solver."""
 
@@ -143,9 +153,7 @@ class BatchedGrain:
         guard go; what reads its state (the conveyor) reads the batch's."""
         e.batch, e.world, e.offset = self, world, self.offsets[world]
         e.solver, e.state, e.state_b, e.contact, e.driver = self.solver, self.state, self.state_b, self.contact, None
-        g = sim.guards
-        g.checks = [c for c in g.checks if getattr(c, "__self__", None) is not e.guard]
-        g.step_hooks = [c for c in g.step_hooks if getattr(c, "__self__", None) is not e.guard]
+        detach_grain_guard(sim)
 
     def step(self) -> None:
         """The shared substeps of one MuJoCo step (after every world's ``begin_step``): upload

@@ -1,7 +1,7 @@
 """``graindrill experiment single-factor | steering | report``.
 
     graindrill experiment single-factor [--grain rft|dem|reference] [--set KEY=VALUE ...]
-                                        [--group gN ...] [--out DIR] [--rrd] [--reuse] [--quiet]
+                                        [--group gN ...] [--out DIR] [--rrd] [--reuse] [--batch] [--quiet]
     graindrill experiment steering      (same options)
     graindrill experiment report [RESULTS ...] [--docs DIR] [--no-figures]
 """
@@ -31,6 +31,9 @@ def build_parser() -> argparse.ArgumentParser:
         r.add_argument("--out", default=None, help="output root (default: out/experiments/<preset>)")
         r.add_argument("--rrd", action="store_true", help="each group writes a Rerun recording, <group dir>/run.rrd")
         r.add_argument("--reuse", action="store_true", help="keep a group's complete earlier run of the same resolved scene")
+        r.add_argument("--batch", action="store_true",
+                       help="run the groups that share a dem bed as parallel worlds of one grain engine (same outputs; "
+                            "docs/experiments.md, Batching)")
         r.add_argument("--quiet", action="store_true", help="no progress output")
     rep = sub.add_parser("report", help="merge results.json files into docs/experiments_data.json and write docs/experiments.md")
     rep.add_argument("results", nargs="*", help="results.json files or directories holding them (none: only re-render)")
@@ -53,7 +56,8 @@ def experiment_command(argv: list[str]) -> int:
     from graindrill.experiments.runner import run_experiment
 
     out = Path(args.out) if args.out else Path("out/experiments") / args.grain
-    res = run_experiment(args.what, args.grain, args.set, out, args.group, args.rrd, args.reuse, progress=not args.quiet)
+    res = run_experiment(args.what, args.grain, args.set, out, args.group, args.rrd, args.reuse, progress=not args.quiet,
+                         batch=args.batch)
     for g in res["groups"]:
         s, m = g["summary"], g["metrics"]
         print(json.dumps({"group": g["name"], "label": g["label"], "mean_speed_mps": s["mean_speed_mps"],

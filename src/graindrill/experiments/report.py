@@ -197,14 +197,27 @@ def _save(fig: Any, path: Path) -> Path:
     return path
 
 
+def batch_benchmarks(docs: Path) -> dict[str, Any]:
+    """``docs/bench/bench_batch_<device>.json`` (scripts/bench_batch.py) by device kind, for the report's batching section."""
+    out = {}
+    for path in sorted((Path(docs) / "bench").glob("bench_batch_*.json")):
+        d = json.loads(path.read_text())
+        out[path.stem.removeprefix("bench_batch_")] = {k: d.get(k) for k in ("device", "name", "host", "diameter_m", "sim_s",
+                                                                              "steps", "grain_substeps", "results")}
+    return out
+
+
 def report(results: Iterable[Path] = (), docs: Path = Path("docs"), make_figures: bool = True) -> list[Path]:
     """Merge ``results`` into the data file in ``docs``, then write the report and figures."""
     docs = Path(docs)
     data_path = docs / DATA_FILE
     data = load_data(data_path)
     found = find_results(results)
-    if found:
-        data = merge(data, [json.loads(p.read_text()) for p in found])
+    bench = batch_benchmarks(docs)
+    if found or bench != data.get("batch_bench", {}):
+        if found:
+            data = merge(data, [json.loads(p.read_text()) for p in found])
+        data["batch_bench"] = bench
         write_data(data_path, data)
     (docs / REPORT_FILE).write_text(render(data))
     written = [data_path, docs / REPORT_FILE]

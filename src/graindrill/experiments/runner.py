@@ -1,11 +1,11 @@
 """Run an experiment's groups: plan them into batches by bed, run, analyse, write results.
 
-A :class:`Batch` holds the groups that share a bed (same ``[grain]`` table, grain model
-and device, machine aside): on a GPU they are meant to run as parallel worlds of one
-MuJoCo-Warp model and one grain state (docs/experiments.md, "Batching"). Today
-:meth:`Batch.run` runs its groups one after another, each its own
-:class:`~graindrill.simulation.Simulation`, and times each, so the sequential baseline the
-batched runner must beat is measured by the same code.
+A :class:`Batch` holds the groups that share a bed (same ``[grain]`` table, grain model,
+device, MuJoCo step and duration; machine aside). :meth:`Batch.run` runs them one after
+another (``mode = "sequential"``, each its own :class:`~graindrill.simulation.Simulation`),
+or, with ``batch=True`` and a ``dem`` bed, as parallel worlds of one grain engine
+(``mode = "worlds"``, :mod:`graindrill.coupling.batch`: one MjData per world on the MuJoCo C
+backend, the grain of all worlds in one solver); outputs per group are the same either way.
 
 Layout: ``OUT/<experiment>/<group>/`` holds each group's ``timeseries.csv``,
 ``summary.json``, ``scene.json`` (and ``run.rrd`` with ``--rrd``);
@@ -60,15 +60,74 @@ def bed_key(scene: Scene) -> str:
 
 @dataclasses.dataclass
 class Batch:
-    """Groups sharing one bed. ``run`` is sequential today (see the module docstring)."""
+    """Groups sharing one bed, run one after another or as parallel worlds (see the module docstring)."""
 
     key: str
     runs: list[GroupRun]
     mode: str = "sequential"
+    why_sequential: str = ""
 
-    def run(self, reuse: bool = False, progress: bool = True) -> list[dict[str, Any]]:
-        """Run every group of the batch one after another; returns their summaries,
-        each with ``batch_wall_s`` (wall time this call spent on it, 0 if reused)."""
+    def run(self, reuse: bool = False, progress: bool = True, batch: bool = False) -> list[dict[str, Any]]:
+        """Run every group of the batch, as parallel worlds if ``batch`` and the groups allow it
+        (else one after another); returns their summaries, each with ``batch_wall_s`` (wall
+        time this call spent on it, 0 if reused; a batch's wall time shared equally)."""
+        todo = [r for r in self.runs if not (reuse and r.done())]
+        why = self._why_sequential(todo) if batch else "not asked (--batch)"
+        if why is None:
+            self.mode = "worlds"
+            return self._run_worlds(todo, reuse, progress)
+        self.why_sequential = why
+        return self._run_sequential(reuse, progress)
+
+    def _why_sequential(self, todo: Sequence[GroupRun]) -> str | None:
+        from graindrill import effects as effects_mod
+        from graindrill.coupling.batch import batchable
+
+        if len(todo) < 2:
+            return "fewer than two groups to run"
+        for r in todo:
+            why = batchable(effects_mod.selected(r.scene))
+            if why is not None:
+                return why
+            if r.scene.physics.backend != "mujoco_c":
+                return "batched worlds step MuJoCo C (one MjData per world)"
+        return None
+
+    def _run_worlds(self, todo: Sequence[GroupRun], reuse: bool, progress: bool) -> list[dict[str, Any]]:
+        from graindrill.coupling.batch import run_worlds
+        from graindrill.simulation import Simulation
+
+        if progress:
+            for r in todo:
+                print(f"{r.group.experiment} {r.group.name}: {r.group.label} -> {r.out_dir} (batched, {len(todo)} worlds)", flush=True)
+        t0 = time.perf_counter()
+        sims = [Simulation(r.scene) for r in todo]
+        try:
+            summaries = run_worlds(sims, [r.out_dir for r in todo], progress=progress)
+        except SimulationError as exc:  # a guard stopped the batch: keep every world's rows
+            print(f"{self.runs[0].group.experiment} batch {[r.group.name for r in todo]}: stopped: {exc}", file=sys.stderr, flush=True)
+            summaries = [json.loads((r.out_dir / "summary.json").read_text()) for r in todo]
+        wall = time.perf_counter() - t0
+        by_name = {r.group.name: s for r, s in zip(todo, summaries)}
+        out = []
+        for r in self.runs:
+            s = by_name.get(r.group.name)
+            if s is None:
+                s = self._reused(r)
+            else:
+                s["batch_wall_s"] = wall / len(todo)
+                s["reused"] = False
+            out.append(s)
+        return out
+
+    @staticmethod
+    def _reused(r: GroupRun) -> dict[str, Any]:
+        summary = json.loads((r.out_dir / "summary.json").read_text())
+        summary["batch_wall_s"] = 0.0
+        summary["reused"] = True
+        return summary
+
+    def _run_sequential(self, reuse: bool, progress: bool) -> list[dict[str, Any]]:
         from graindrill.simulation import Simulation
 
         out = []
@@ -109,14 +168,14 @@ def make_runs(experiment: str, preset: str, sets: Sequence[str], out: Path, only
 
 def run_experiment(experiment: str, preset: str = "rft", sets: Sequence[str] = (), out: Path = Path("out/experiments/rft"),
                    only: Sequence[str] = (), recording: bool = False, reuse: bool = False,
-                   progress: bool = True) -> dict[str, Any]:
+                   progress: bool = True, batch: bool = False) -> dict[str, Any]:
     """Run (or reuse) the groups of ``experiment`` and write ``results.json``; returns it."""
     runs = make_runs(experiment, preset, sets, out, only, recording)
     batches = plan(runs)
     t0 = time.perf_counter()
     summaries: dict[str, dict[str, Any]] = {}
     for b in batches:
-        for r, s in zip(b.runs, b.run(reuse=reuse, progress=progress)):
+        for r, s in zip(b.runs, b.run(reuse=reuse, progress=progress, batch=batch)):
             summaries[r.group.name] = s
     wall = time.perf_counter() - t0
     results = collect(experiment, preset, sets, runs, batches, summaries, wall)
@@ -147,7 +206,7 @@ def collect(experiment: str, preset: str, sets: Sequence[str], runs: Sequence[Gr
         "grain_model": first.effects.grain, "device": first.physics.device, "backend": first.physics.backend,
         "duration_s": first.duration, "host": f"{platform.machine()} {platform.processor() or platform.system()}",
         "filter": {"kind": "savitzky-golay", "window_s": WINDOW_S, "order": ORDER},
-        "batches": [{"mode": b.mode, "groups": [r.group.name for r in b.runs],
+        "batches": [{"mode": b.mode, "why_sequential": b.why_sequential, "groups": [r.group.name for r in b.runs],
                      "bed": json.loads(b.key)["table"]} for b in batches],
         "wall_s": wall, "groups": groups,
     }

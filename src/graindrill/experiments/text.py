@@ -327,39 +327,48 @@ def _steering_group(p: str, name: str, g: dict[str, Any], base: float) -> list[s
 
 
 def _batching(data: dict[str, Any]) -> str:
-    lines = ["## Batching: what runs today, what the GPU needs", "",
+    lines = ["## Batching: groups as parallel worlds of one grain engine", "",
              "Groups that share a bed (same `[grain]` table, grain model, device, step and duration; the machine may",
-             "differ) form one `Batch` (`graindrill.experiments.runner`). Today `Batch.run` runs its groups one after",
-             "another on the CPU, each its own `Simulation`, and times each; **no batched run and no speed-up has been",
-             "measured** (no GPU was available). Batches and sequential wall times of the runs above:", "",
-             "| preset | experiment | batch (groups sharing a bed) | bed | sum of group wall times (s) |",
-             "| --- | --- | --- | --- | --- |"]
+             "differ) form one `Batch` (`graindrill.experiments.runner`). Without `--batch` it runs its groups one after",
+             "another, each its own `Simulation`. With `--batch` (dem beds, MuJoCo C backend, two or more groups to run)",
+             "it runs them as parallel worlds (`graindrill.coupling.batch`); outputs per group are the same files:", "",
+             "- each group is still a full `Simulation`: its own MuJoCo model and `MjData` (groups differ in blade height",
+             "  and helix angle, so one MuJoCo-Warp model with `nworld` could not hold them; MuJoCo C steps a six-body",
+             "  machine in microseconds), its own bed loaded and cleared of its machine as in a run alone;",
+             "- the grain of all worlds goes into one `DemSolver`: world w's particles, bin and machine translated by",
+             "  (w x pitch, 0, 0), pitch = bin width + 4 neighbour cells, so the grain-grain kernel and neighbour grid run",
+             "  unchanged on the concatenated bed and worlds never meet; walls per world (`TiledBin`: a particle's world",
+             "  from its x); machine contact per world (a per-particle world index by permanent id, body poses, wrenches",
+             "  and contact flags per world and body; each world keeps its own part meshes);",
+             "- per MuJoCo step: every world's controls and body poses, the shared DEM substeps once (one CUDA graph),",
+             "  then every world takes its wrench and steps its MuJoCo (`run_worlds`).",
+             "- Not batched: `far_field`, `sensors`, `recording` (`--rrd`) and RFT groups run sequentially (results.json",
+             "  says why per batch); the dem effect's energy/overlap/domain guard is off in a batch (the contact flags per",
+             "  world and the solver's overflow and finiteness checks run; a trip stops the whole batch).",
+             "- A world run in a batch equals its run alone to float rounding: bit for bit for world 0, 6e-17 m for",
+             "  world 1 over 50 steps in float64 (tests/test_batch.py).", ""]
+    bench = data.get("batch_bench") or {}
+    for kind, b in sorted(bench.items()):
+        lines += [f"Measured by `python scripts/bench_batch.py{' --device cuda' if kind == 'cuda' else ''}` on {b['name']} "
+                  f"({b['host']}): full machine, {b['diameter_m'] * 1e3:g} mm grains (G x 0.01) in the 0.5 m cylinder, "
+                  f"{b['sim_s']:g} s simulated ({b['steps']} MuJoCo steps x {b['grain_substeps']} DEM substeps); "
+                  "sequential = sum of the worlds' runs alone, same guards:", "",
+                  "| worlds | grains (all worlds) | sequential (s) | batched (s) | speed-up |", "| --- | --- | --- | --- | --- |"]
+        for r in b["results"]:
+            lines.append(f"| {r['nworld']} | {r['n_particles_total']} | {r['sequential_s']:.2f} | {r['batched_s']:.2f} | "
+                         f"{r['speedup']:.2f} |")
+        lines.append("")
+    lines += ["Batches and wall times of the runs above:", "",
+              "| preset | experiment | batch (groups sharing a bed) | mode | bed | sum of group wall times (s) |",
+              "| --- | --- | --- | --- | --- | --- |"]
     for run in data["runs"]:
         walls = {g["name"]: (g["summary"].get("wall_s") or 0.0) for g in run["groups"]}
         for b in run["batches"]:
             bed = b["bed"]
             desc = ", ".join(f"{k} {v}" for k, v in sorted(bed.items()))
-            lines.append(f"| `{run['preset']}` | {run['experiment']} | {', '.join(b['groups'])} | {desc} | "
-                         f"{sum(walls.get(n, 0.0) for n in b['groups']):.1f} |")
-    lines += ["",
-              "What batching on one GPU still needs (design; the grain engine and coupling are owned elsewhere and are",
-              "unchanged):", "",
-              "1. **MuJoCo-Warp `nworld`**: one `mjw.put_model` of a model per machine *structure*. Groups g1-g3 differ in",
-              "   blade geometry (mesh vertices, masses, inertias), so either one model per group (batch only the groups of",
-              "   one geometry: g3-g5, s1, s2 at 0.06 m share it) or per-world model fields (`body_mass`, `body_inertia`,",
-              "   mesh-free collision geoms) batched as MuJoCo-Warp allows for parameters; the rotor speeds are per-world",
-              "   `ctrl`, so g3, g4, g5, s1, s2 are one model with `nworld = 5`. `xfrc_applied` is (nworld, nbody).",
-              "2. **A world index in the grain engine**: particle arrays of all worlds concatenated with a per-particle",
-              "   `world` id (or a per-world offset table); the neighbour grid built with `wp.HashGrid.build(..., groups=)`",
-              "   (warp >= 1.19 groups) or a world offset in the cell key, so particles of different worlds never meet;",
-              "   walls per world (same bin); the bed poured once and copied into each world.",
-              "3. **Coupling per world**: the machine-contact kernel reads the body poses of its particle's world",
-              "   (`xpos[world, body]`) and accumulates the wrench into `(nworld, nbody)` sums; the guards reduce per",
-              "   world (a trip stops one world, not the batch).",
-              "4. **Runner**: `Batch.run` with `mode = \"worlds\"` builds one Simulation of `nworld` worlds, steps it,",
-              "   and writes each world's rows to its group's `timeseries.csv`; the speed-up is the sequential sum above",
-              "   (re-measured on the same card) over the batched wall time.", ""]
-    return "\n".join(lines)
+            lines.append(f"| `{run['preset']}` | {run['experiment']} | {', '.join(b['groups'])} | {b.get('mode', 'sequential')} | "
+                         f"{desc} | {sum(walls.get(n, 0.0) for n in b['groups']):.1f} |")
+    return "\n".join(lines) + "\n"
 
 
 def _caveats() -> str:
