@@ -358,6 +358,11 @@ def _batching(data: dict[str, Any]) -> str:
             lines.append(f"| {r['nworld']} | {r['n_particles_total']} | {r['sequential_s']:.2f} | {r['batched_s']:.2f} | "
                          f"{r['speedup']:.2f} |")
         lines.append("")
+        if kind == "cpu":
+            lines += ["On the CPU (warp kernels on one core, compute-bound) batching saves only per-step Python and launch",
+                      "overhead; the 1-world row shows that the two code paths also differ by themselves on this shared",
+                      "2-core host (a profile of one run each has the batch path ~15 % slower per step, not faster), so read",
+                      "the gain of batching as batched(1) x N / batched(N) (about 1.25 at N = 8), not the ratio column.", ""]
     lines += ["Batches and wall times of the runs above:", "",
               "| preset | experiment | batch (groups sharing a bed) | mode | bed | sum of group wall times (s) |",
               "| --- | --- | --- | --- | --- | --- |"]
