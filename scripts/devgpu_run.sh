@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Runs the project's GPU work on the lent machine (see ../shared/devgpu/README.md for the
-# two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench benchvar reference profile sweep stability tradeoff)
+# two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench benchvar batch reference profile sweep stability tradeoff)
 # Results are written under $W (/tmp/gout) and packed into $OUT/results.tgz after every stage, so
 # that a stage stopped at its limit leaves the earlier ones (the device returns at most 8 files).
 set -uo pipefail
@@ -21,6 +21,8 @@ for stage in "$@"; do
       timeout ${BENCH_TIMEOUT:-200} python3 scripts/bench_grain.py --device cuda --sizes 1000000 --card "$(case "$CARD" in *H200*) echo h200;; *) echo h100;; esac)" \
         --variants "touch_first=0;touch_first=1;block_dim=128;block_dim=64;block_dim=512;max_registers=64;max_registers=96;fast_math=1" \
         --json "$OUT/bench_variants.json" 2>&1 | tail -12 ;;
+    batch)  # parallel worlds against sequential runs (issue 10)
+      timeout ${BATCH_TIMEOUT:-300} python3 scripts/bench_batch.py --device cuda ${BATCH_ARGS:-} --json "$OUT/bench_batch_cuda.json" 2>&1 | tail -12 ;;
     reference)
       timeout ${REF_TIMEOUT:-540} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
         --set physics.timestep=1.6e-4 --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1; tail -6 "$OUT/reference.log" ;;
