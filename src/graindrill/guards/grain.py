@@ -26,7 +26,7 @@ import mujoco
 import numpy as np
 import warp as wp
 
-from graindrill.coupling.machine_contact import FLAG_DEEP, FLAG_OVERLAP, FLAG_SLOT_OVERFLOW, OVERLAP_SCALE
+from graindrill.coupling.contact_kernels import FLAG_DEEP, FLAG_OVERLAP, FLAG_SLOT_OVERFLOW, OVERLAP_SCALE
 from graindrill.grain.neighbors import FLAG_MAX_NEEDED, FLAG_OVERFLOW
 from graindrill.guards import Trip
 from graindrill.guards import kernels as gk
