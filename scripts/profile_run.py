@@ -64,7 +64,7 @@ def main(argv: list[str] | None = None) -> int:
         wp.synchronize_device(dev)
         phases["upload"] += time.perf_counter() - t
         t = time.perf_counter()
-        grain._substeps()
+        grain.driver._substeps()
         wp.synchronize_device(dev)
         phases["grain_grain"] += time.perf_counter() - t
         t = time.perf_counter()
