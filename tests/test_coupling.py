@@ -620,3 +620,24 @@ def test_momentum_conserved_long_slow(tmp_path, monkeypatch):
     dl = float(np.linalg.norm(Lm + Lg - Lm0 - Lg0)) / l_scale
     print(f"n = {eff.n}: |dP|/scale {dp:.2e}, |dL|/scale {dl:.2e} (scales {p_scale:.3g} kg m/s, {l_scale:.3g} kg m2/s)")
     assert dp < 1e-5 and dl < 1e-5
+
+
+def test_profile_script_splits_a_coupled_step(grain_cache, tmp_path):
+    """scripts/profile_run.py on the buried short machine: every phase is timed, the eager
+    phases add up to no more than the eager step, and the particle count is the bed's."""
+    import importlib.util
+    import json as _json
+
+    spec = importlib.util.spec_from_file_location("profile_run", os.path.join(os.path.dirname(__file__), "..", "scripts", "profile_run.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    sets = [f"grain.{k}={_json.dumps(v)}" for k, v in BED.items()] + [f"machine.{k}={v}" for k, v in SHORT.items()]
+    sets += ["physics.timestep=4e-4", "pose.depth=0.06"]
+    out = tmp_path / "profile.json"
+    assert mod.main(["default", *sum((["--set", s] for s in sets), []), "--warmup", "2", "--steps", "3", "--json", str(out)]) == 0
+    r = _json.loads(out.read_text())
+    phases = r["eager_phase_s"]
+    assert set(phases) == {"upload", "grain_machine", "grain_grain", "wrench", "mujoco"}
+    assert all(v > 0 for v in phases.values())
+    assert sum(phases.values()) <= 1.05 * r["eager_wall_per_mujoco_step_s"]
+    assert r["n_particles"] > 100 and r["particle_steps_per_s"] > 0
