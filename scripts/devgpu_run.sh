@@ -19,7 +19,7 @@ for stage in "$@"; do
     bench) timeout ${BENCH_TIMEOUT:-300} python3 scripts/bench_grain.py --device cuda --card "$(case "$CARD" in *H200*) echo h200;; *) echo h100;; esac)" --json "$OUT/bench_gpu.json" 2>&1 | tail -25 ;;
     benchvar)  # code-generation variants of the step kernel on one settled 1e6 bed
       timeout ${BENCH_TIMEOUT:-200} python3 scripts/bench_grain.py --device cuda --sizes 1000000 --card "$(case "$CARD" in *H200*) echo h200;; *) echo h100;; esac)" \
-        --variants "touch_first=0;touch_first=1;block_dim=128;block_dim=64;block_dim=512;max_registers=64;max_registers=96;fast_math=1" \
+        --variants "${VARIANTS:-touch_first=0;touch_first=1;block_dim=128;block_dim=64;block_dim=512;max_registers=64;max_registers=96;fast_math=1}" \
         --json "$OUT/bench_variants.json" 2>&1 | tail -12 ;;
     batch)  # parallel worlds against sequential runs (issue 10)
       timeout ${BATCH_TIMEOUT:-300} python3 scripts/bench_batch.py --device cuda ${BATCH_ARGS:-} --json "$OUT/bench_batch_cuda.json" 2>&1 | tail -12 ;;
