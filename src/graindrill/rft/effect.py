@@ -31,11 +31,12 @@ import warp as wp
 from graindrill.effects import Effect
 from graindrill.errors import InputError
 from graindrill.fields import build, param
-from graindrill.kinematics import body_origin_velocities, grain_wrench_columns
+from graindrill.kinematics import grain_wrench_columns
 from graindrill.machine import geometry
 from graindrill.machine.params import ROTOR_NAMES, MachineParams
 from graindrill.paths import scenes_dir
-from graindrill.rft.stress import wrench_kernel
+from graindrill.rft.implicit import FullImplicitStep
+from graindrill.rft.stress import FD_STEP, MODE_DIAGONAL, MODE_EXPLICIT, MODE_FULL, wrench_kernel
 
 CALIBRATION_FILE = "rft_calibration.json"
 
@@ -61,8 +62,14 @@ class RftConfig:
     mesh_segments: int = param(16, lo=16, hi=512, doc="mesh segments per turn/circle of the element meshes")
     bulk_density: float = param(720.0, unit="kg/m3", lo=1.0, hi=1e4,
                                 doc="bulk density of the pile (spec soybean 1200 kg/m3 at 0.6 packing) for the wall friction")
-    implicit: bool = param(True, doc="linearly implicit RFT damping through MuJoCo's joint damping (False: explicit; "
-                                     "the result then depends on the step, see docs/rft.md)")
+    implicit: bool = param(True, doc="linearly implicit RFT step (False: explicit; the result then depends on the step, "
+                                     "see docs/rft.md)")
+    jacobian_speed: float = param(0.2, unit="m/s", lo=0.0, hi=1e3,
+                                  doc="elements slower than this give their force Jacobian to the full-Jacobian step")
+    jacobian: str = param("full", choices=("full", "diagonal"),
+                          doc="implicit step with the full generalised Jacobian of the RFT force and the motors' saturating "
+                              "servos (MuJoCo C only), or with its diagonal as MuJoCo joint damping (any backend; needs a "
+                              "0.5 ms step)")
     lift_scale: float | None = param(None, lo=0.0, hi=2.0,
                                      doc="factor on Li's motion-independent lift terms A00 + A10 cos 2b; None: the calibration's "
                                          "(1 = Li's generic fit if the file has none)")
@@ -156,11 +163,21 @@ def resolved_parameters(cfg: RftConfig) -> tuple[float, float, float, dict[str, 
 
 class RftWrench:
     """Device arrays for elements and bodies, and the one recorded kernel launch per step.
-    On the CPU the body inputs and wrench outputs alias host numpy buffers (no copies)."""
+
+    Body inputs (float64, world): origins ``xpos`` (nbody, 3), rotations ``xmat`` (nbody, 9),
+    twists ``cvel`` (nbody, 6: angular, then linear at ``subtree_com[ref]``), ``subtree_com``
+    (nbody, 3), centres of mass ``xipos`` (nbody, 3). With ``sources`` (MuJoCo's own ``MjData``
+    arrays of those names and ``ref`` = ``body_rootid``) the kernel reads them in place on the
+    CPU (copied to the device on CUDA): :meth:`compute_bound`. Without, :meth:`compute` copies
+    given poses and velocities into the kernel's own host buffers. Outputs alias host buffers
+    on the CPU."""
+
+    INPUTS = ("xpos", "xmat", "cvel", "subtree_com", "xipos")
 
     def __init__(self, el: Elements, nbody: int, device: str, surface: float, zeta: float, lam: float,
                  v_eps: float, lead: float, lift: float = 1.0, root: np.ndarray | None = None, shear: float = 0.0,
-                 hinge: np.ndarray | None = None, implicit: bool = False) -> None:
+                 hinge: np.ndarray | None = None, mode: int = MODE_EXPLICIT, jacobian_speed: float = 0.2,
+                 sources: dict[str, np.ndarray] | None = None) -> None:
         z = dict(device=device)
         self.cpu = wp.get_device(device).is_cpu
         self.n = len(el.area)
@@ -168,29 +185,40 @@ class RftWrench:
         self.normal = wp.array(el.normal.astype(np.float32), dtype=wp.vec3, **z)
         self.area = wp.array(el.area.astype(np.float32), dtype=float, **z)
         self.body = wp.array(el.body.astype(np.int32), dtype=wp.int32, **z)
-        # inputs: xpos, vel, omega, com (nbody, 3) and rot (nbody, 3, 3); outputs: force, torque, wetted
-        self.host_in = [np.zeros((nbody, 3), np.float32) for _ in range(4)] + [np.zeros((nbody, 3, 3), np.float32)]
-        if self.cpu:
-            self.dev_in = [wp.array(h, dtype=wp.vec3, device=device, copy=False) for h in self.host_in[:4]]
-            self.dev_in.append(wp.array(self.host_in[4], dtype=wp.mat33, device=device, copy=False))
+        root = np.arange(nbody) if root is None else np.asarray(root)
+        self.bound = sources is not None
+        if sources is None:
+            shapes = dict(xpos=(nbody, 3), xmat=(nbody, 9), cvel=(nbody, 6), subtree_com=(nbody, 3), xipos=(nbody, 3))
+            sources = {k: np.zeros(v) for k, v in shapes.items()}
+            ref = np.arange(nbody)  # subtree_com holds each body's own origin: cvel's linear part is at it
         else:
-            self.dev_in = [wp.zeros(nbody, dtype=wp.vec3, **z) for _ in range(4)] + [wp.zeros(nbody, dtype=wp.mat33, **z)]
+            ref = root
+        self.host_in = [sources[k] for k in self.INPUTS]
+        types = (wp.vec3d, wp.mat33d, wp.spatial_vectord, wp.vec3d, wp.vec3d)
+        shaped = [h.reshape(nbody, 3, 3) if k == "xmat" else h for k, h in zip(self.INPUTS, self.host_in)]
+        if self.cpu:
+            self.dev_in = [wp.array(h, dtype=t, device=device, copy=False) for h, t in zip(shaped, types)]
+        else:
+            self.dev_in = [wp.zeros(nbody, dtype=t, **z) for t in types]
+        self._shaped = shaped
+        self.ref = wp.array(np.asarray(ref).astype(np.int32), dtype=wp.int32, **z)
         self.force, self.torque = wp.zeros(nbody, dtype=wp.vec3, **z), wp.zeros(nbody, dtype=wp.vec3, **z)
         self.wetted = wp.zeros(nbody, dtype=float, **z)
-        root = np.arange(nbody) if root is None else np.asarray(root)
         self.root = wp.array(root.astype(np.int32), dtype=wp.int32, **z)
         hinge = np.zeros((nbody, 3)) if hinge is None else np.asarray(hinge)
         self.hinge = wp.array(hinge.astype(np.float32), dtype=wp.vec3, **z)
         self.damp_lin = wp.zeros(nbody, dtype=wp.vec3, **z)
         self.damp_ang = wp.zeros(nbody, dtype=wp.vec3, **z)
         self.damp_hinge = wp.zeros(nbody, dtype=float, **z)
-        self.outputs = (self.force, self.torque, self.wetted, self.damp_lin, self.damp_ang, self.damp_hinge)
-        xpos, vel, omega, com, rot = self.dev_in
+        self.blocks = wp.zeros((nbody, 4), dtype=wp.mat33, **z)
+        self.outputs = (self.force, self.torque, self.wetted, self.damp_lin, self.damp_ang, self.damp_hinge, self.blocks)
+        xpos, xmat, cvel, sub, com = self.dev_in
         self.cmd = wp.launch(wrench_kernel, dim=self.n, device=device, record_cmd=True,
-                             inputs=[self.centroid, self.normal, self.area, self.body, xpos, rot, vel, omega, com,
+                             inputs=[self.centroid, self.normal, self.area, self.body, xpos, xmat, cvel, sub, self.ref, com,
                                      self.root, self.hinge, float(surface), float(zeta), float(lam), float(v_eps),
-                                     float(lead), float(lift), float(shear), int(implicit),
-                                     *self.outputs])
+                                     float(lead), float(lift), float(shear), int(mode), FD_STEP * float(v_eps),
+                                     float(jacobian_speed), *self.outputs])
+        self.wrench = np.zeros((nbody, 6))
         if self.cpu:
             self.out = tuple(a.numpy() for a in self.outputs)  # views
 
@@ -199,13 +227,20 @@ class RftWrench:
         """Per-body wrench (nbody, 6: force N, moment about ``com`` N m; world) and loaded area
         (nbody,) m^2 for body origins ``xpos``, rotations ``rot`` (nbody,3,3), origin velocities
         ``vel``, angular velocities ``omega`` and centres of mass ``com`` (all world)."""
-        for h, a in zip(self.host_in, (xpos, vel, omega, com, rot.reshape(-1, 3, 3))):
-            h[:] = a
+        if self.bound:
+            raise RuntimeError("this RftWrench reads MuJoCo's arrays: use compute_bound()")
+        xp, xm, cv, sub, ci = self.host_in
+        xp[:], xm[:], sub[:], ci[:] = xpos, np.reshape(rot, (-1, 9)), xpos, com
+        cv[:, :3], cv[:, 3:] = omega, vel
+        return self.compute_bound()
+
+    def compute_bound(self) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`compute` from the source arrays as they are now (``MjData`` with current kinematics)."""
         if self.cpu:
             for o in self.out:
                 o.fill(0.0)
         else:
-            for d, h in zip(self.dev_in, self.host_in):
+            for d, h in zip(self.dev_in, self._shaped):
                 d.assign(h)
             for a in self.outputs:
                 a.zero_()
@@ -213,14 +248,23 @@ class RftWrench:
         if not self.cpu:
             self.out = tuple(a.numpy() for a in self.outputs)
         f, t, w = self.out[:3]
-        return np.concatenate([f, t], axis=1).astype(np.float64), w.astype(np.float64)
+        self.wrench[:, :3] = f
+        self.wrench[:, 3:] = t
+        return self.wrench.copy(), w.astype(np.float64)
 
     def damping(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Of the last :meth:`compute` (zero unless built with ``implicit``): per root
         body the damping of its world translations (nbody, 3) N s/m and of its rotations about
         its own axes (nbody, 3) N m s; per body the damping about its hinge axis (nbody,) N m s."""
-        lin, ang, hinge = self.out[3:]
+        lin, ang, hinge = self.out[3:6]
         return lin.astype(np.float64), ang.astype(np.float64), hinge.astype(np.float64)
+
+    def jacobian_blocks(self) -> np.ndarray:
+        """Of the last :meth:`compute` (zero unless built with :data:`MODE_FULL`): per body the
+        blocks ``sum K, -K S, S K, -S K S`` (nbody, 4, 3, 3) of the derivative of its wrench
+        (force N, moment about its COM N m; world) with respect to its twist (COM velocity m/s,
+        angular velocity rad/s; world), see :func:`graindrill.rft.stress.wrench_kernel`."""
+        return self.out[6].astype(np.float64)
 
 
 class RftGrainEffect(Effect):
@@ -243,8 +287,12 @@ class RftGrainEffect(Effect):
         self.com_local = m.body_ipos.copy()
         self.root = m.body_rootid.copy()
         self._place_machine(sim, el)
+        self.mode = step_mode(cfg, scene.physics.backend)
+        d = sim.data
         self.kernel = RftWrench(el, m.nbody, scene.physics.device, cfg.surface, self.zeta, self.lam, cfg.v_eps, cfg.lead_width,
-                                 self.lift, m.body_rootid, shear_per_depth(cfg), hinge_axes(m), cfg.implicit)
+                                 self.lift, m.body_rootid, shear_per_depth(cfg), hinge_axes(m), self.mode, cfg.jacobian_speed,
+                                 sources=dict(xpos=d.xpos, xmat=d.xmat, cvel=d.cvel, subtree_com=d.subtree_com, xipos=d.xipos))
+        self.full_step = FullImplicitStep(m, np.unique(el.body)) if self.mode == MODE_FULL else None
         self.base_damping = m.dof_damping.copy()
         self.free = [(int(m.jnt_bodyid[j]), int(m.jnt_dofadr[j])) for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
         hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
@@ -274,15 +322,21 @@ class RftGrainEffect(Effect):
     def before_step(self, sim: Any) -> None:
         t0 = time.perf_counter()
         d = sim.backend.sync_kinematics()
-        v, w = body_origin_velocities(d, self.root)
-        com = d.xipos
-        self.wrench, self.wetted = self.kernel.compute(d.xpos, d.xmat, v, w, com)
+        self.wrench, self.wetted = self.kernel.compute_bound()
         sim.xfrc[:] = self.wrench
         sim.backend.set_xfrc_applied(sim.xfrc)
-        if self.cfg.implicit:
+        if self.full_step is not None:
+            self.full_step.begin(d, self.kernel.jacobian_blocks())
+        elif self.mode == MODE_DIAGONAL:
             c = self.dof_damping()
             sim.backend.set_damping(self.base_damping + c, c * d.qvel)
         self.grain_seconds += time.perf_counter() - t0
+
+    def after_step(self, sim: Any) -> None:
+        if self.full_step is not None:
+            t0 = time.perf_counter()
+            self.full_step.finish(sim.data)
+            self.grain_seconds += time.perf_counter() - t0
 
     def dof_damping(self) -> np.ndarray:
         """Diagonal generalised damping (nv,) of the last RFT evaluation: for a free joint the
@@ -307,6 +361,18 @@ class RftGrainEffect(Effect):
         return {"rft_zeta_pa_per_m": self.zeta, "rft_saturation_length_m": self.lam, "rft_lift_scale": self.lift,
                 "rft_elements": self.n_elements, "rft_calibration_bed": self.calibration_bed, "grain_seconds": self.grain_seconds,
                 "bed_surface_m": self.cfg.surface, "rft_v_eps_mps": self.cfg.v_eps}
+
+
+def step_mode(cfg: RftConfig, backend: str) -> int:
+    """The kernel's mode for ``grain.implicit`` / ``grain.jacobian`` on ``physics.backend``."""
+    if not cfg.implicit:
+        return MODE_EXPLICIT
+    if cfg.jacobian == "diagonal":
+        return MODE_DIAGONAL
+    if backend != "mujoco_c":
+        raise InputError("grain.jacobian", cfg.jacobian, f"'diagonal' with physics.backend = '{backend}' (the full-Jacobian step "
+                                                         "corrects MuJoCo C's step on the host; with 'diagonal' use a 0.5 ms step)")
+    return MODE_FULL
 
 
 def hinge_axes(m: mujoco.MjModel) -> np.ndarray:

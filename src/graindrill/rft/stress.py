@@ -187,42 +187,89 @@ def traction_kernel(n: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), dept
     out[i] = rft_traction(n[i], v[i], depth[i], zeta, lam, v_eps, lead, lift, shear)
 
 
+#: ``wrench_kernel`` modes: no velocity derivative; the old diagonal damping sums; the full
+#: per-body 6x6 blocks of ``d(wrench)/d(twist)``
+MODE_EXPLICIT = 0
+MODE_DIAGONAL = 1
+MODE_FULL = 2
+#: forward-difference step of :func:`traction_jacobian`, in units of ``v_eps``
+FD_STEP = 1.0e-3
+
+
+@wp.func
+def traction_jacobian(n: wp.vec3, v: wp.vec3, t: wp.vec3, depth: float, zeta: float, lam: float, v_eps: float,
+                      lead: float, lift: float, shear: float, fd_step: float) -> wp.mat33:
+    """``d traction / d v`` (Pa s/m, world; column k: along world axis k) of :func:`rft_traction`
+    at ``v`` (where it is ``t``), by forward differences of ``fd_step`` (m/s): exact for the
+    linear low-speed part, a secant over ``fd_step`` across the kinks of the leading share."""
+    c0 = (rft_traction(n, v + wp.vec3(fd_step, 0.0, 0.0), depth, zeta, lam, v_eps, lead, lift, shear) - t) / fd_step
+    c1 = (rft_traction(n, v + wp.vec3(0.0, fd_step, 0.0), depth, zeta, lam, v_eps, lead, lift, shear) - t) / fd_step
+    c2 = (rft_traction(n, v + wp.vec3(0.0, 0.0, fd_step), depth, zeta, lam, v_eps, lead, lift, shear) - t) / fd_step
+    return wp.matrix_from_cols(c0, c1, c2)
+
+
 @wp.kernel
 def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.vec3), area: wp.array(dtype=float),
-                  body: wp.array(dtype=wp.int32), xpos: wp.array(dtype=wp.vec3), rot: wp.array(dtype=wp.mat33),
-                  vel: wp.array(dtype=wp.vec3), omega: wp.array(dtype=wp.vec3), com: wp.array(dtype=wp.vec3),
-                  root: wp.array(dtype=wp.int32), hinge: wp.array(dtype=wp.vec3), surface: float, zeta: float, lam: float,
-                  v_eps: float, lead: float, lift: float, shear: float, implicit: int,
+                  body: wp.array(dtype=wp.int32), xpos: wp.array(dtype=wp.vec3d), rot: wp.array(dtype=wp.mat33d),
+                  cvel: wp.array(dtype=wp.spatial_vectord), vref: wp.array(dtype=wp.vec3d), ref: wp.array(dtype=wp.int32),
+                  com: wp.array(dtype=wp.vec3d), root: wp.array(dtype=wp.int32), hinge: wp.array(dtype=wp.vec3),
+                  surface: float, zeta: float, lam: float, v_eps: float, lead: float, lift: float, shear: float, mode: int,
+                  fd_step: float, jac_speed: float,
                   force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3), wetted: wp.array(dtype=float),
-                  damp_lin: wp.array(dtype=wp.vec3), damp_ang: wp.array(dtype=wp.vec3), damp_hinge: wp.array(dtype=float)):
+                  damp_lin: wp.array(dtype=wp.vec3), damp_ang: wp.array(dtype=wp.vec3), damp_hinge: wp.array(dtype=float),
+                  blocks: wp.array2d(dtype=wp.mat33)):
     """Per element (body-frame centroid, normal; area m^2; MuJoCo body id): world pose from the
-    body's ``xpos``, ``rot``; velocity ``vel + omega x (c - xpos)`` (``vel``: body origin, world);
+    body's ``xpos``, ``rot`` (float64, MuJoCo's ``xpos``, ``xmat``); velocity
+    ``vb + omega x (c - xpos)`` with ``omega``, ``vl`` = ``cvel[body]`` (angular, linear: MuJoCo's
+    ``cvel``, the linear part at ``vref[ref[body]]``) and ``vb = vl + omega x (xpos - vref[ref])``;
     RFT force into ``force[body]``, its moment about ``com[body]`` (world) into ``torque[body]``
     and the loaded area into ``wetted[body]``.
 
-    With ``implicit`` (see :mod:`graindrill.rft.effect`) each loaded element also gives the
-    size of ``df/dv`` (N s/m): across its velocity ``k_c = |f| / |v|`` (the stress turns with
-    the velocity), along it ``k_a = k_c`` below ``v_eps`` (viscous) and 0 above it (rate
-    independent), i.e. ``K = k_a vh vh^T + k_c (I - vh vh^T)``; then for each dof direction
-    ``u`` of the element's velocity (``du/dqdot``) the damping ``u^T K u`` goes to: the root
-    body's three world translations (``damp_lin[root]``), the root body's three rotations
-    about its own axes (``damp_ang[root]``, ``u = e x r``, ``r`` from the root's origin), and
-    the element's own body's hinge (``damp_hinge[body]``, axis ``hinge[body]`` in the body
-    frame, zero: none)."""
+    ``mode`` :data:`MODE_FULL`: each loaded element slower than ``jac_speed`` (m/s) adds its
+    force Jacobian ``K = df/dv`` (N s/m, :func:`traction_jacobian` times the area) to its
+    body's 6x6 derivative of ``(force, moment about com)`` with respect to the body's twist
+    ``(v_com, omega)`` (world), as four 3x3 blocks ``blocks[body, 0..3] = sum K, -K S, S K,
+    -S K S`` with ``S = skew(c - com)`` (the element's velocity is ``v_com - S omega``, its
+    moment ``S f``). Faster elements (the turning blades) are rate-independent and stiff only
+    across their velocity, ``|f| / |v|``: left out.
+
+    ``mode`` :data:`MODE_DIAGONAL` (the step with MuJoCo's diagonal joint damping, see
+    :mod:`graindrill.rft.effect`): each loaded element gives the size of ``df/dv`` (N s/m):
+    across its velocity ``k_c = |f| / |v|`` (the stress turns with the velocity), along it
+    ``k_a = k_c`` below ``v_eps`` (viscous) and 0 above it (rate independent), i.e.
+    ``K = k_a vh vh^T + k_c (I - vh vh^T)``; then for each dof direction ``u`` of the element's
+    velocity (``du/dqdot``) the damping ``u^T K u`` goes to: the root body's three world
+    translations (``damp_lin[root]``), the root body's three rotations about its own axes
+    (``damp_ang[root]``, ``u = e x r``, ``r`` from the root's origin), and the element's own
+    body's hinge (``damp_hinge[body]``, axis ``hinge[body]`` in the body frame, zero: none)."""
     e = wp.tid()
     b = body[e]
-    R = rot[b]
-    c = xpos[b] + R * centroid[e]
+    R = wp.mat33(rot[b])
+    xb = wp.vec3(xpos[b])
+    c = xb + R * centroid[e]
     n = R * normal[e]
-    v = vel[b] + wp.cross(omega[b], c - xpos[b])
-    t = rft_traction(n, v, surface - c[2], zeta, lam, v_eps, lead, lift, shear)
+    w = wp.vec3(wp.spatial_top(cvel[b]))
+    vb = wp.vec3(wp.spatial_bottom(cvel[b])) + wp.cross(w, xb - wp.vec3(vref[ref[b]]))
+    v = vb + wp.cross(w, c - xb)
+    depth = surface - c[2]
+    t = rft_traction(n, v, depth, zeta, lam, v_eps, lead, lift, shear)
     f = t * area[e]
     fl = wp.length(f)
     if fl > 0.0:
+        rc = c - wp.vec3(com[b])
         wp.atomic_add(force, b, f)
-        wp.atomic_add(torque, b, wp.cross(c - com[b], f))
+        wp.atomic_add(torque, b, wp.cross(rc, f))
         wp.atomic_add(wetted, b, area[e])
-        if implicit != 0:
+        if mode == MODE_FULL:
+            if wp.length(v) < jac_speed:
+                K = traction_jacobian(n, v, t, depth, zeta, lam, v_eps, lead, lift, shear, fd_step) * area[e]
+                S = wp.skew(rc)
+                KS = K * S
+                wp.atomic_add(blocks, b, 0, K)
+                wp.atomic_add(blocks, b, 1, -KS)
+                wp.atomic_add(blocks, b, 2, S * K)
+                wp.atomic_add(blocks, b, 3, -(S * KS))
+        elif mode == MODE_DIAGONAL:
             speed = wp.length(v)
             vh = v / speed
             kc = fl / speed
@@ -231,12 +278,12 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
                 ka = kc
             dk = ka - kc
             rb = root[b]
-            Rr = rot[rb]
+            Rr = wp.mat33(rot[rb])
             # the root's free dofs: isotropic (k_c along v too), so a Coulomb-like stress that
             # flips with the direction of a slow velocity is damped, not chattered
             ki = fl / wp.max(speed, v_eps)
             wp.atomic_add(damp_lin, rb, wp.vec3(ki, ki, ki))
-            rr = c - xpos[rb]
+            rr = c - wp.vec3(xpos[rb])
             r2 = wp.dot(rr, rr)
             ang = wp.vec3(0.0, 0.0, 0.0)
             for k in range(3):
@@ -246,7 +293,7 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
             h = hinge[b]
             if wp.dot(h, h) > 0.0:
                 a = R * h
-                ro = c - xpos[b]
+                ro = c - xb
                 ra = wp.dot(ro, a)
                 av = wp.dot(a, wp.cross(ro, vh))
                 wp.atomic_add(damp_hinge, b, kc * (wp.dot(ro, ro) - ra * ra) + dk * av * av)
