@@ -32,13 +32,16 @@ from graindrill.effects import Effect
 from graindrill.errors import InputError
 from graindrill.fields import build, param
 from graindrill.kinematics import grain_wrench_columns
-from graindrill.machine import geometry
-from graindrill.machine.params import ROTOR_NAMES, MachineParams
+from graindrill.machine.params import ROTOR_NAMES
 from graindrill.paths import scenes_dir
+from graindrill.rft.elements import Elements, machine_elements, outer_pile_mask, triangles
 from graindrill.rft.implicit import FullImplicitStep
 from graindrill.rft.stress import FD_STEP, MODE_DIAGONAL, MODE_EXPLICIT, MODE_FULL, wrench_kernel
 
 CALIBRATION_FILE = "rft_calibration.json"
+#: elements per kernel thread on the CPU (one per thread on CUDA)
+CPU_CHUNK = 256
+__all__ = ["Elements", "RftConfig", "RftGrainEffect", "RftWrench", "machine_elements", "outer_pile_mask", "triangles"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -60,12 +63,17 @@ class RftConfig:
     v_eps: float = param(0.02, unit="m/s", lo=1e-5, hi=10.0, doc="below this element speed the stress scales with |v|/v_eps")
     lead_width: float = param(0.1, lo=1e-3, hi=1.0, doc="leading-face share ramps from 0 to 1 over n.v/|v| in [-w, w]")
     mesh_segments: int = param(16, lo=16, hi=512, doc="mesh segments per turn/circle of the element meshes")
+    element_edge: float = param(0.05, unit="m", lo=0.005, hi=10.0, doc="longest straight profile edge of the element meshes")
+    merge_quads: bool = param(False, doc="one element per quad of the element meshes instead of two triangles")
     bulk_density: float = param(720.0, unit="kg/m3", lo=1.0, hi=1e4,
                                 doc="bulk density of the pile (spec soybean 1200 kg/m3 at 0.6 packing) for the wall friction")
     implicit: bool = param(True, doc="linearly implicit RFT step (False: explicit; the result then depends on the step, "
                                      "see docs/rft.md)")
     jacobian_speed: float = param(0.2, unit="m/s", lo=0.0, hi=1e3,
                                   doc="elements slower than this give their force Jacobian to the full-Jacobian step")
+    fast_every: int = param(1, lo=1, hi=64,
+                            doc="elements at least jacobian_speed fast (the turning blades and drums) are evaluated every "
+                                "this many steps, their wrench held in between (the full-Jacobian step only)")
     jacobian: str = param("full", choices=("full", "diagonal"),
                           doc="implicit step with the full generalised Jacobian of the RFT force and the motors' saturating "
                               "servos (MuJoCo C only), or with its diagonal as MuJoCo joint damping (any backend; needs a "
@@ -73,60 +81,6 @@ class RftConfig:
     lift_scale: float | None = param(None, lo=0.0, hi=2.0,
                                      doc="factor on Li's motion-independent lift terms A00 + A10 cos 2b; None: the calibration's "
                                          "(1 = Li's generic fit if the file has none)")
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Elements:
-    """Surface elements (body frame): centroid (N,3) m, outward unit normal (N,3), area (N,) m^2,
-    MuJoCo body id (N,), and the body name of each id."""
-
-    centroid: np.ndarray
-    normal: np.ndarray
-    area: np.ndarray
-    body: np.ndarray
-
-
-def triangles(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Centroids (F,3), outward unit normals (F,3) and areas (F,) of a mesh's triangles."""
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    cr = np.cross(b - a, c - a)
-    area2 = np.linalg.norm(cr, axis=1)
-    ok = area2 > 1e-14
-    return ((a + b + c)[ok] / 3.0, cr[ok] / area2[ok, None], 0.5 * area2[ok])
-
-
-def outer_pile_mask(p: MachineParams, body: str, c: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """Which elements (body frame centroids ``c``, normals ``n``) touch the outer pile (see
-    the module docstring): not the shell's inner wall, nothing of the conveyor inside the
-    bore, not the screws' cavity walls."""
-    rad = np.hypot(c[:, 1], c[:, 2])
-    if body == "shell":
-        n_rad = (n[:, 1] * c[:, 1] + n[:, 2] * c[:, 2]) / np.maximum(rad, 1e-12)
-        return ~((n_rad < -0.5) & (rad < 0.5 * (p.shell_inner_radius + p.shell_outer_radius)))
-    if body == "conveyor":
-        return ~((rad < p.shell_inner_radius) & (np.abs(c[:, 0]) < 0.5 * p.shell_length))
-    lay = geometry.screw_layout(p)
-    x = c[:, 0]
-    prof = np.where(x <= lay.x_front, p.drum_radius, geometry.nose_radius(p, np.clip(x, lay.x_front, lay.x_tip)))
-    cavity = (x > lay.x_rear + 0.5 * p.drum_wall) & (x < lay.x_tip) & (rad < prof - 0.5 * p.drum_wall)
-    return ~cavity
-
-
-def machine_elements(p: MachineParams, body_ids: dict[str, int], segments: int = 16) -> Elements:
-    """The machine's surface elements in contact with the outer pile, grouped by body."""
-    res = geometry.MeshResolution(segments=segments, blade_segments_per_turn=segments, blade_radial=1,
-                                  nose_segments=max(2, segments // 4), max_edge=0.05)
-    solids = geometry.solids(p, res)
-    cs, ns, areas, bodies = [], [], [], []
-    for name in ("shell", *ROTOR_NAMES):
-        for part in solids[name].parts:
-            c, n, a = triangles(np.asarray(part.vertices, float), np.asarray(part.faces, np.int64))
-            keep = outer_pile_mask(p, name, c, n)
-            cs.append(c[keep])
-            ns.append(n[keep])
-            areas.append(a[keep])
-            bodies.append(np.full(int(keep.sum()), body_ids[name], np.int32))
-    return Elements(np.concatenate(cs), np.concatenate(ns), np.concatenate(areas), np.concatenate(bodies))
 
 
 def load_calibration(cfg: RftConfig) -> dict[str, Any]:
@@ -176,7 +130,7 @@ class RftWrench:
 
     def __init__(self, el: Elements, nbody: int, device: str, surface: float, zeta: float, lam: float,
                  v_eps: float, lead: float, lift: float = 1.0, root: np.ndarray | None = None, shear: float = 0.0,
-                 hinge: np.ndarray | None = None, mode: int = MODE_EXPLICIT, jacobian_speed: float = 0.2,
+                 hinge: np.ndarray | None = None, mode: int = MODE_EXPLICIT, jacobian_speed: float = math.inf,
                  sources: dict[str, np.ndarray] | None = None) -> None:
         z = dict(device=device)
         self.cpu = wp.get_device(device).is_cpu
@@ -211,13 +165,18 @@ class RftWrench:
         self.damp_ang = wp.zeros(nbody, dtype=wp.vec3, **z)
         self.damp_hinge = wp.zeros(nbody, dtype=float, **z)
         self.blocks = wp.zeros((nbody, 4), dtype=wp.mat33, **z)
-        self.outputs = (self.force, self.torque, self.wetted, self.damp_lin, self.damp_ang, self.damp_hinge, self.blocks)
+        self.slow = wp.zeros(self.n, dtype=wp.int32, **z)
+        fast = (wp.zeros(nbody, dtype=wp.vec3, **z), wp.zeros(nbody, dtype=wp.vec3, **z), wp.zeros(nbody, dtype=float, **z))
+        self.outputs = (self.force, self.torque, self.wetted, self.damp_lin, self.damp_ang, self.damp_hinge, self.blocks, *fast)
+        self.n_step_outputs = 7  # zeroed every launch; the fast wrench only when all elements are evaluated
         xpos, xmat, cvel, sub, com = self.dev_in
-        self.cmd = wp.launch(wrench_kernel, dim=self.n, device=device, record_cmd=True,
+        chunk = CPU_CHUNK if self.cpu else 1
+        self.cmd = wp.launch(wrench_kernel, dim=(self.n + chunk - 1) // chunk, device=device, record_cmd=True,
                              inputs=[self.centroid, self.normal, self.area, self.body, xpos, xmat, cvel, sub, self.ref, com,
                                      self.root, self.hinge, float(surface), float(zeta), float(lam), float(v_eps),
                                      float(lead), float(lift), float(shear), int(mode), FD_STEP * float(v_eps),
-                                     float(jacobian_speed), *self.outputs])
+                                     min(float(jacobian_speed), 1e30), 1, self.slow, chunk, *self.outputs])
+        self.all_elements = 1
         self.wrench = np.zeros((nbody, 6))
         if self.cpu:
             self.out = tuple(a.numpy() for a in self.outputs)  # views
@@ -234,23 +193,31 @@ class RftWrench:
         cv[:, :3], cv[:, 3:] = omega, vel
         return self.compute_bound()
 
-    def compute_bound(self) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`compute` from the source arrays as they are now (``MjData`` with current kinematics)."""
+    def compute_bound(self, all_elements: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`compute` from the source arrays as they are now (``MjData`` with current
+        kinematics). With ``all_elements`` False only the elements that were slower than
+        ``jacobian_speed`` at the last evaluation of all are evaluated; the others' wrench is
+        that of the last evaluation of all (held)."""
+        k = len(self.outputs) if all_elements else self.n_step_outputs
         if self.cpu:
-            for o in self.out:
+            for o in self.out[:k]:
                 o.fill(0.0)
         else:
             for d, h in zip(self.dev_in, self._shaped):
                 d.assign(h)
-            for a in self.outputs:
+            for a in self.outputs[:k]:
                 a.zero_()
+        flag = int(all_elements)
+        if flag != self.all_elements:
+            self.cmd.set_param_by_name("all_elements", flag)
+            self.all_elements = flag
         self.cmd.launch()
         if not self.cpu:
             self.out = tuple(a.numpy() for a in self.outputs)
-        f, t, w = self.out[:3]
-        self.wrench[:, :3] = f
-        self.wrench[:, 3:] = t
-        return self.wrench.copy(), w.astype(np.float64)
+        o = self.out
+        self.wrench[:, :3] = o[0] + o[7]
+        self.wrench[:, 3:] = o[1] + o[8]
+        return self.wrench.copy(), (o[2] + o[9]).astype(np.float64)
 
     def damping(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Of the last :meth:`compute` (zero unless built with ``implicit``): per root
@@ -282,7 +249,7 @@ class RftGrainEffect(Effect):
         self.zeta, self.lam, self.lift, cal = resolved_parameters(cfg)
         self.calibration_bed = cal.get("bed")
         m = sim.model
-        el = machine_elements(scene.machine, sim.body_ids, cfg.mesh_segments)
+        el = machine_elements(scene.machine, sim.body_ids, cfg.mesh_segments, cfg.element_edge, cfg.merge_quads)
         self.n_elements = len(el.area)
         self.com_local = m.body_ipos.copy()
         self.root = m.body_rootid.copy()
@@ -290,7 +257,8 @@ class RftGrainEffect(Effect):
         self.mode = step_mode(cfg, scene.physics.backend)
         d = sim.data
         self.kernel = RftWrench(el, m.nbody, scene.physics.device, cfg.surface, self.zeta, self.lam, cfg.v_eps, cfg.lead_width,
-                                 self.lift, m.body_rootid, shear_per_depth(cfg), hinge_axes(m), self.mode, cfg.jacobian_speed,
+                                 self.lift, m.body_rootid, shear_per_depth(cfg), hinge_axes(m), self.mode,
+                                 cfg.jacobian_speed if self.mode == MODE_FULL else math.inf,
                                  sources=dict(xpos=d.xpos, xmat=d.xmat, cvel=d.cvel, subtree_com=d.subtree_com, xipos=d.xipos))
         self.full_step = FullImplicitStep(m, np.unique(el.body)) if self.mode == MODE_FULL else None
         self.base_damping = m.dof_damping.copy()
@@ -301,6 +269,7 @@ class RftGrainEffect(Effect):
         self.wrench = np.zeros((m.nbody, 6))
         self.wetted = np.zeros(m.nbody)
         self.grain_seconds = 0.0
+        self.n_steps = 0
         self.columns = ("grain_force_axial", "grain_wetted_area", *[f"{r}_grain_torque" for r in ROTOR_NAMES])
 
     def _place_machine(self, sim: Any, el: Elements) -> None:
@@ -322,7 +291,9 @@ class RftGrainEffect(Effect):
     def before_step(self, sim: Any) -> None:
         t0 = time.perf_counter()
         d = sim.backend.sync_kinematics()
-        self.wrench, self.wetted = self.kernel.compute_bound()
+        every = self.cfg.fast_every if self.mode == MODE_FULL else 1
+        self.wrench, self.wetted = self.kernel.compute_bound(self.n_steps % every == 0)
+        self.n_steps += 1
         sim.xfrc[:] = self.wrench
         sim.backend.set_xfrc_applied(sim.xfrc)
         if self.full_step is not None:

@@ -70,12 +70,18 @@ class FullImplicitStep:
         self.d_rows = np.repeat(np.arange(nv), m.D_rownnz)
         self.d_cols = m.D_colind[: m.nD].copy()
         self.servo = servo_actuators(m)
-        a = self.servo
-        self.s_dof = m.jnt_dofadr[m.actuator_trnid[a, 0]].astype(int)
-        self.s_gear = m.actuator_gear[a, 0].copy()
-        self.s_lo = m.actuator_forcerange[a, 0].copy()
-        self.s_hi = m.actuator_forcerange[a, 1].copy()
-        self.servo_force = np.zeros(len(a))
+        # per servo: actuator, dof, gear, d force / d qdot (< 0), force range, gain, bias (constant,
+        # length), control range (None: unlimited), qDeriv below which MuJoCo kept its derivative
+        self.servo_params = []
+        for i in self.servo:
+            j = int(m.jnt_dofadr[m.actuator_trnid[i, 0]])
+            g = float(m.actuator_gear[i, 0])
+            slope = float(m.actuator_biasprm[i, 2]) * g
+            crange = (float(m.actuator_ctrlrange[i, 0]), float(m.actuator_ctrlrange[i, 1])) if m.actuator_ctrllimited[i] else None
+            self.servo_params.append((int(i), j, g, slope, float(m.actuator_forcerange[i, 0]), float(m.actuator_forcerange[i, 1]),
+                                      float(m.actuator_gainprm[i, 0]), float(m.actuator_biasprm[i, 0]),
+                                      float(m.actuator_biasprm[i, 1]), crange, -float(m.dof_damping[j]) + 0.5 * g * slope))
+        self.servo_force = np.zeros(len(self.servo))
         self.iterations = 0
 
     def begin(self, d: mujoco.MjData, blocks: np.ndarray) -> None:
@@ -84,10 +90,9 @@ class FullImplicitStep:
         m = self.m
         for k, b in enumerate(self.bodies):
             mujoco.mj_jacBodyCom(m, d, self.jac[k, :3], self.jac[k, 3:], int(b))
-        B = blocks[self.bodies]
-        H = self.H
-        H[:, :3, :3], H[:, :3, 3:], H[:, 3:, :3], H[:, 3:, 3:] = B[:, 0], B[:, 1], B[:, 2], B[:, 3]
-        self.J = np.einsum("bki,bkj->ij", self.jac, H @ self.jac)
+        nb, nv = self.jac.shape[0], m.nv
+        H = blocks[self.bodies].reshape(nb, 2, 2, 3, 3).transpose(0, 1, 3, 2, 4).reshape(nb, 6, 6)
+        self.J = self.jac.reshape(nb * 6, nv).T @ (H @ self.jac).reshape(nb * 6, nv)
         self.qvel0[:] = d.qvel
 
     def finish(self, d: mujoco.MjData) -> np.ndarray:
@@ -108,43 +113,49 @@ class FullImplicitStep:
         return delta
 
     def _servo_solve(self, d: mujoco.MjData, L: np.ndarray, rhs: np.ndarray, h: float) -> np.ndarray:
-        """Solve ``L dv = rhs`` with the servos' forces at the step's end (active set over
-        below / in / above the force range)."""
-        if len(self.servo) == 0:
+        """Solve ``L dv = rhs`` with each servo's force taken at the step's end: ``u + slope dv``
+        where that lies in its range, the limit where not (an active set over below / in /
+        above, from MuJoCo's clamping at the step's start; each pass one dense solve). Scalar
+        Python: a handful of servos."""
+        if not self.servo_params:
             return np.linalg.solve(L, rhs)
-        m, a, j, g = self.m, self.servo, self.s_dof, self.s_gear
-        slope = m.actuator_biasprm[a, 2] * g  # d force / d qdot (< 0)
-        ctrl = d.ctrl[a]
-        lim = m.actuator_ctrllimited[a].astype(bool)
-        ctrl = np.where(lim, np.clip(ctrl, m.actuator_ctrlrange[a, 0], m.actuator_ctrlrange[a, 1]), ctrl)
-        # unclamped force at the step's start (MuJoCo's actuator_length/velocity are of that state)
-        u = (m.actuator_gainprm[a, 0] * ctrl + m.actuator_biasprm[a, 0] + m.actuator_biasprm[a, 1] * d.actuator_length[a]
-             + m.actuator_biasprm[a, 2] * d.actuator_velocity[a])
-        L = L.copy()
-        rhs = rhs.copy()
-        # take out MuJoCo's own servo terms: its explicit force, and its derivative where it kept one
-        kept = self.D[j, j] < -m.dof_damping[j] + 0.5 * g * slope
-        L[j, j] += h * g * slope * kept
-        rhs[j] -= h * g * d.actuator_force[a]
-        lo, hi = self.s_lo, self.s_hi
-        state = np.where(u <= lo, -1, np.where(u >= hi, 1, 0))
-        for it in range(2 * len(a) + 2):
-            B = L.copy()
-            r = rhs.copy()
-            lin = state == 0
-            B[j[lin], j[lin]] -= h * g[lin] * slope[lin]
-            r[j] += h * g * np.where(lin, u, np.where(state < 0, lo, hi))
-            dv = np.linalg.solve(B, r)
-            w = u + slope * dv[j]
-            new = state.copy()
-            new[(state == 1) & (w < hi)] = 0
-            new[(state == -1) & (w > lo)] = 0
-            new[(state == 0) & (w > hi)] = 1
-            new[(state == 0) & (w < lo)] = -1
-            if np.array_equal(new, state):
+        ctrl, alen, avel, aforce, D = d.ctrl, d.actuator_length, d.actuator_velocity, d.actuator_force, self.D
+        rows = []
+        for i, j, g, slope, lo, hi, gain, b0, b1, crange, kept_below in self.servo_params:
+            c = float(ctrl[i]) if crange is None else min(max(float(ctrl[i]), crange[0]), crange[1])
+            # unclamped force at the step's start (MuJoCo's actuator_length/velocity are of that state)
+            u = gain * c + b0 + b1 * float(alen[i]) + (slope / g) * float(avel[i])
+            # take out MuJoCo's own servo terms: its explicit force, and its derivative where it kept one
+            diag = float(L[j, j]) + (h * g * slope if float(D[j, j]) < kept_below else 0.0)
+            r0 = float(rhs[j]) - h * g * float(aforce[i])
+            state = -1 if u <= lo else (1 if u >= hi else 0)
+            rows.append([i, j, g, slope, lo, hi, u, diag, r0, state])
+        self.iterations = 0
+        for _ in range(2 * len(rows) + 2):
+            self.iterations += 1
+            for _i, j, g, slope, lo, hi, u, diag, r0, state in rows:
+                L[j, j] = diag - h * g * slope if state == 0 else diag
+                rhs[j] = r0 + h * g * (u if state == 0 else (lo if state < 0 else hi))
+            dv = np.linalg.solve(L, rhs)
+            changed = False
+            for row in rows:
+                slope, lo, hi, u, state = row[3], row[4], row[5], row[6], row[9]
+                w = u + slope * float(dv[row[1]])
+                new = state
+                if state == 0:
+                    new = 1 if w > hi else (-1 if w < lo else 0)
+                elif (state > 0 and w < hi) or (state < 0 and w > lo):
+                    new = 0
+                row.append(w)
+                if new != state:
+                    row[9] = new
+                    changed = True
+            if not changed:
                 break
-            state = new
-        self.iterations = it + 1
-        self.servo_force = np.clip(w, lo, hi)
-        d.actuator_force[a] = self.servo_force
+            for row in rows:
+                del row[10:]
+        for k, row in enumerate(rows):
+            f = min(max(row[-1], row[4]), row[5])
+            self.servo_force[k] = f
+            aforce[row[0]] = f
         return dv

@@ -214,10 +214,11 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
                   cvel: wp.array(dtype=wp.spatial_vectord), vref: wp.array(dtype=wp.vec3d), ref: wp.array(dtype=wp.int32),
                   com: wp.array(dtype=wp.vec3d), root: wp.array(dtype=wp.int32), hinge: wp.array(dtype=wp.vec3),
                   surface: float, zeta: float, lam: float, v_eps: float, lead: float, lift: float, shear: float, mode: int,
-                  fd_step: float, jac_speed: float,
+                  fd_step: float, jac_speed: float, all_elements: int, slow: wp.array(dtype=wp.int32), chunk: int,
                   force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3), wetted: wp.array(dtype=float),
                   damp_lin: wp.array(dtype=wp.vec3), damp_ang: wp.array(dtype=wp.vec3), damp_hinge: wp.array(dtype=float),
-                  blocks: wp.array2d(dtype=wp.mat33)):
+                  blocks: wp.array2d(dtype=wp.mat33), force_fast: wp.array(dtype=wp.vec3),
+                  torque_fast: wp.array(dtype=wp.vec3), wetted_fast: wp.array(dtype=float)):
     """Per element (body-frame centroid, normal; area m^2; MuJoCo body id): world pose from the
     body's ``xpos``, ``rot`` (float64, MuJoCo's ``xpos``, ``xmat``); velocity
     ``vb + omega x (c - xpos)`` with ``omega``, ``vl`` = ``cvel[body]`` (angular, linear: MuJoCo's
@@ -225,7 +226,15 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
     RFT force into ``force[body]``, its moment about ``com[body]`` (world) into ``torque[body]``
     and the loaded area into ``wetted[body]``.
 
-    ``mode`` :data:`MODE_FULL`: each loaded element slower than ``jac_speed`` (m/s) adds its
+    Each thread takes ``chunk`` consecutive elements (on the CPU a thread per element would
+    copy the kernel's arguments once per element).
+
+    Slow and fast elements (multirate): with ``all_elements`` every element is evaluated and
+    marked ``slow[e] = |v| < jac_speed``; a fast one's wrench goes to ``force_fast``,
+    ``torque_fast``, ``wetted_fast`` instead. Without, only the elements marked slow are
+    evaluated (the caller holds the fast wrench of the last evaluation of all).
+
+    ``mode`` :data:`MODE_FULL`: each loaded slow element (``|v| < jac_speed``, m/s) adds its
     force Jacobian ``K = df/dv`` (N s/m, :func:`traction_jacobian` times the area) to its
     body's 6x6 derivative of ``(force, moment about com)`` with respect to the body's twist
     ``(v_com, omega)`` (world), as four 3x3 blocks ``blocks[body, 0..3] = sum K, -K S, S K,
@@ -242,61 +251,76 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
     translations (``damp_lin[root]``), the root body's three rotations about its own axes
     (``damp_ang[root]``, ``u = e x r``, ``r`` from the root's origin), and the element's own
     body's hinge (``damp_hinge[body]``, axis ``hinge[body]`` in the body frame, zero: none)."""
-    e = wp.tid()
-    b = body[e]
-    R = wp.mat33(rot[b])
-    xb = wp.vec3(xpos[b])
-    c = xb + R * centroid[e]
-    n = R * normal[e]
-    w = wp.vec3(wp.spatial_top(cvel[b]))
-    vb = wp.vec3(wp.spatial_bottom(cvel[b])) + wp.cross(w, xb - wp.vec3(vref[ref[b]]))
-    v = vb + wp.cross(w, c - xb)
-    depth = surface - c[2]
-    t = rft_traction(n, v, depth, zeta, lam, v_eps, lead, lift, shear)
-    f = t * area[e]
-    fl = wp.length(f)
-    if fl > 0.0:
-        rc = c - wp.vec3(com[b])
-        wp.atomic_add(force, b, f)
-        wp.atomic_add(torque, b, wp.cross(rc, f))
-        wp.atomic_add(wetted, b, area[e])
-        if mode == MODE_FULL:
-            if wp.length(v) < jac_speed:
-                K = traction_jacobian(n, v, t, depth, zeta, lam, v_eps, lead, lift, shear, fd_step) * area[e]
-                S = wp.skew(rc)
-                KS = K * S
-                wp.atomic_add(blocks, b, 0, K)
-                wp.atomic_add(blocks, b, 1, -KS)
-                wp.atomic_add(blocks, b, 2, S * K)
-                wp.atomic_add(blocks, b, 3, -(S * KS))
-        elif mode == MODE_DIAGONAL:
-            speed = wp.length(v)
-            vh = v / speed
-            kc = fl / speed
-            ka = float(0.0)
-            if speed < v_eps:
-                ka = kc
-            dk = ka - kc
-            rb = root[b]
-            Rr = wp.mat33(rot[rb])
-            # the root's free dofs: isotropic (k_c along v too), so a Coulomb-like stress that
-            # flips with the direction of a slow velocity is damped, not chattered
-            ki = fl / wp.max(speed, v_eps)
-            wp.atomic_add(damp_lin, rb, wp.vec3(ki, ki, ki))
-            rr = c - wp.vec3(xpos[rb])
-            r2 = wp.dot(rr, rr)
-            ang = wp.vec3(0.0, 0.0, 0.0)
-            for k in range(3):
-                ek = wp.vec3(Rr[0, k], Rr[1, k], Rr[2, k])
-                ang[k] = ki * (r2 - wp.dot(rr, ek) * wp.dot(rr, ek))
-            wp.atomic_add(damp_ang, rb, ang)
-            h = hinge[b]
-            if wp.dot(h, h) > 0.0:
-                a = R * h
-                ro = c - xb
-                ra = wp.dot(ro, a)
-                av = wp.dot(a, wp.cross(ro, vh))
-                wp.atomic_add(damp_hinge, b, kc * (wp.dot(ro, ro) - ra * ra) + dk * av * av)
+    i = wp.tid()
+    e0 = i * chunk
+    e1 = wp.min(e0 + chunk, centroid.shape[0])
+    for e in range(e0, e1):
+        if all_elements == 0 and slow[e] == 0:
+            continue
+        b = body[e]
+        R = wp.mat33(rot[b])
+        xb = wp.vec3(xpos[b])
+        c = xb + R * centroid[e]
+        n = R * normal[e]
+        w = wp.vec3(wp.spatial_top(cvel[b]))
+        vb = wp.vec3(wp.spatial_bottom(cvel[b])) + wp.cross(w, xb - wp.vec3(vref[ref[b]]))
+        v = vb + wp.cross(w, c - xb)
+        depth = surface - c[2]
+        is_slow = int(1)
+        if all_elements != 0:
+            if wp.length(v) >= jac_speed:
+                is_slow = 0
+            slow[e] = is_slow
+        t = rft_traction(n, v, depth, zeta, lam, v_eps, lead, lift, shear)
+        f = t * area[e]
+        fl = wp.length(f)
+        if fl > 0.0 and is_slow == 0:
+            rc = c - wp.vec3(com[b])
+            wp.atomic_add(force_fast, b, f)
+            wp.atomic_add(torque_fast, b, wp.cross(rc, f))
+            wp.atomic_add(wetted_fast, b, area[e])
+        elif fl > 0.0:
+            rc = c - wp.vec3(com[b])
+            wp.atomic_add(force, b, f)
+            wp.atomic_add(torque, b, wp.cross(rc, f))
+            wp.atomic_add(wetted, b, area[e])
+            if mode == MODE_FULL:
+                if wp.length(v) < jac_speed:
+                    K = traction_jacobian(n, v, t, depth, zeta, lam, v_eps, lead, lift, shear, fd_step) * area[e]
+                    S = wp.skew(rc)
+                    KS = K * S
+                    wp.atomic_add(blocks, b, 0, K)
+                    wp.atomic_add(blocks, b, 1, -KS)
+                    wp.atomic_add(blocks, b, 2, S * K)
+                    wp.atomic_add(blocks, b, 3, -(S * KS))
+            elif mode == MODE_DIAGONAL:
+                speed = wp.length(v)
+                vh = v / speed
+                kc = fl / speed
+                ka = float(0.0)
+                if speed < v_eps:
+                    ka = kc
+                dk = ka - kc
+                rb = root[b]
+                Rr = wp.mat33(rot[rb])
+                # the root's free dofs: isotropic (k_c along v too), so a Coulomb-like stress that
+                # flips with the direction of a slow velocity is damped, not chattered
+                ki = fl / wp.max(speed, v_eps)
+                wp.atomic_add(damp_lin, rb, wp.vec3(ki, ki, ki))
+                rr = c - wp.vec3(xpos[rb])
+                r2 = wp.dot(rr, rr)
+                ang = wp.vec3(0.0, 0.0, 0.0)
+                for k in range(3):
+                    ek = wp.vec3(Rr[0, k], Rr[1, k], Rr[2, k])
+                    ang[k] = ki * (r2 - wp.dot(rr, ek) * wp.dot(rr, ek))
+                wp.atomic_add(damp_ang, rb, ang)
+                h = hinge[b]
+                if wp.dot(h, h) > 0.0:
+                    a = R * h
+                    ro = c - xb
+                    ra = wp.dot(ro, a)
+                    av = wp.dot(a, wp.cross(ro, vh))
+                    wp.atomic_add(damp_hinge, b, kc * (wp.dot(ro, ro) - ra * ra) + dk * av * av)
 
 
 def alphas(beta: np.ndarray, gamma: np.ndarray, device: str = "cpu") -> np.ndarray:
