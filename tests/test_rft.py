@@ -147,7 +147,8 @@ def test_machine_elements_exclude_the_bore():
 
 
 @pytest.mark.parametrize("key,value", [("zeta", -1.0), ("v_eps", 0.0), ("bogus", 1), ("surface", "x"), ("mesh_segments", 4),
-                                       ("lift_scale", -0.1), ("bulk_density", 0.0), ("implicit", "yes")])
+                                       ("lift_scale", -0.1), ("bulk_density", 0.0), ("implicit", "yes"),
+                                       ("jacobian", "exact"), ("fast_every", 0), ("element_edge", 0.0), ("jacobian_speed", -1.0)])
 def test_bad_grain_keys(key, value):
     with pytest.raises(InputError) as e:
         build(RftConfig, {key: value}, "grain.")
@@ -181,10 +182,11 @@ def test_lift_scale_scales_the_motion_independent_terms():
         assert tractions(n_down, -np.array([0, 0, 1.0]), 1.0, 1.0, lift=lift)[0, 2] == pytest.approx(push, rel=1e-5)
 
 
-def test_implicit_step_is_converged_at_half_a_millisecond(tmp_path, monkeypatch):
-    """The default 0.5 ms step, stepped linearly implicitly, gives the displacement of a 0.25 ms
-    step within 2 % and of an explicit 0.125 ms step within 3 % (an independent check of the
-    linearisation); at 4 ms the linearised step is biased (docs/rft.md), by more than 20 %."""
+def test_diagonal_implicit_step_is_converged_at_half_a_millisecond(tmp_path, monkeypatch):
+    """The diagonal step (``grain.jacobian = "diagonal"``, the one MuJoCo-Warp can take) at 0.5 ms
+    gives the displacement of a 0.25 ms step within 2 % and of an explicit 0.125 ms step within
+    3 % (an independent check of the linearisation); at 4 ms it is biased (docs/rft.md), by more
+    than 20 %."""
     monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
     from graindrill.scene import load_scene
     from graindrill.simulation import Simulation
@@ -192,7 +194,8 @@ def test_implicit_step_is_converged_at_half_a_millisecond(tmp_path, monkeypatch)
     disp = {}
     for implicit, dt in ((True, 5e-4), (True, 2.5e-4), (False, 1.25e-4), (True, 4e-3)):
         sc = load_scene("default_rft", ["duration=1.0", "rotors.screws.start=0.1", "rotors.conveyor.start=0.1",
-                                        f"physics.timestep={dt}", "output.interval=0.02", f"grain.implicit={str(implicit).lower()}"])
+                                        f"physics.timestep={dt}", "output.interval=0.02", f"grain.implicit={str(implicit).lower()}",
+                                        'grain.jacobian="diagonal"'])
         disp[implicit, dt] = Simulation(sc).run(tmp_path / f"{implicit}{dt}", progress=False)["displacement_m"]
     print(disp)
     ref = disp[True, 2.5e-4]
@@ -203,7 +206,8 @@ def test_implicit_step_is_converged_at_half_a_millisecond(tmp_path, monkeypatch)
 
 
 def test_rft_mujoco_warp_matches_c(tmp_path):
-    """The implicit RFT step (joint damping + applied forces) on MuJoCo-Warp agrees with MuJoCo C."""
+    """The diagonal implicit RFT step (joint damping + applied forces) on MuJoCo-Warp agrees with
+    MuJoCo C (the full-Jacobian step is MuJoCo C's only)."""
     from graindrill.outputs import read_timeseries
     from graindrill.scene import load_scene
     from graindrill.simulation import Simulation
@@ -211,7 +215,8 @@ def test_rft_mujoco_warp_matches_c(tmp_path):
     cols = {}
     for backend in ("mujoco_c", "mujoco_warp"):
         sc = load_scene("default_rft", ["duration=0.5", "rotors.screws.start=0.1", "rotors.conveyor.start=0.1",
-                                        f'physics.backend="{backend}"', "output.interval=0.02"])
+                                        f'physics.backend="{backend}"', "output.interval=0.02", 'grain.jacobian="diagonal"',
+                                        "physics.timestep=5e-4"])
         Simulation(sc).run(tmp_path / backend, progress=False)
         cols[backend] = {k: np.asarray(v) for k, v in read_timeseries(tmp_path / backend / "timeseries.csv").items()}
     c, w = cols["mujoco_c"], cols["mujoco_warp"]

@@ -63,8 +63,7 @@ class RftConfig:
     v_eps: float = param(0.02, unit="m/s", lo=1e-5, hi=10.0, doc="below this element speed the stress scales with |v|/v_eps")
     lead_width: float = param(0.1, lo=1e-3, hi=1.0, doc="leading-face share ramps from 0 to 1 over n.v/|v| in [-w, w]")
     mesh_segments: int = param(16, lo=16, hi=512, doc="mesh segments per turn/circle of the element meshes")
-    element_edge: float = param(0.05, unit="m", lo=0.005, hi=10.0, doc="longest straight profile edge of the element meshes")
-    merge_quads: bool = param(False, doc="one element per quad of the element meshes instead of two triangles")
+    element_edge: float = param(0.1, unit="m", lo=0.005, hi=10.0, doc="longest straight profile edge of the element meshes")
     bulk_density: float = param(720.0, unit="kg/m3", lo=1.0, hi=1e4,
                                 doc="bulk density of the pile (spec soybean 1200 kg/m3 at 0.6 packing) for the wall friction")
     implicit: bool = param(True, doc="linearly implicit RFT step (False: explicit; the result then depends on the step, "
@@ -156,30 +155,43 @@ class RftWrench:
             self.dev_in = [wp.zeros(nbody, dtype=t, **z) for t in types]
         self._shaped = shaped
         self.ref = wp.array(np.asarray(ref).astype(np.int32), dtype=wp.int32, **z)
-        self.force, self.torque = wp.zeros(nbody, dtype=wp.vec3, **z), wp.zeros(nbody, dtype=wp.vec3, **z)
-        self.wetted = wp.zeros(nbody, dtype=float, **z)
+        # outputs: the per-launch ones (force, torque, wetted, diagonal damping, Jacobian blocks)
+        # then the held fast-element wrench; on the CPU views of one host buffer (zeroed at once)
+        sizes = [(wp.vec3, 3), (wp.vec3, 3), (float, 1), (wp.vec3, 3), (wp.vec3, 3), (float, 1), (wp.mat33, 36),
+                 (wp.vec3, 3), (wp.vec3, 3), (float, 1)]
+        self.n_step_floats = nbody * sum(k for _, k in sizes[:7])
+        if self.cpu:
+            self.host_out = np.zeros(nbody * sum(k for _, k in sizes), np.float32)
+            views, at = [], 0
+            for _t, k in sizes:
+                v = self.host_out[at:at + nbody * k]
+                views.append(v.reshape(nbody, 4, 3, 3) if k == 36 else (v.reshape(nbody, 3) if k == 3 else v))
+                at += nbody * k
+            self.out = tuple(views)
+            self.outputs = tuple(wp.array(v, dtype=t, device=device, copy=False) for v, (t, _) in zip(views, sizes))
+        else:
+            self.outputs = tuple(wp.zeros((nbody, 4) if k == 36 else nbody, dtype=t, **z) for t, k in sizes)
+        self.force, self.torque, self.wetted = self.outputs[:3]
         self.root = wp.array(root.astype(np.int32), dtype=wp.int32, **z)
         hinge = np.zeros((nbody, 3)) if hinge is None else np.asarray(hinge)
         self.hinge = wp.array(hinge.astype(np.float32), dtype=wp.vec3, **z)
-        self.damp_lin = wp.zeros(nbody, dtype=wp.vec3, **z)
-        self.damp_ang = wp.zeros(nbody, dtype=wp.vec3, **z)
-        self.damp_hinge = wp.zeros(nbody, dtype=float, **z)
-        self.blocks = wp.zeros((nbody, 4), dtype=wp.mat33, **z)
         self.slow = wp.zeros(self.n, dtype=wp.int32, **z)
-        fast = (wp.zeros(nbody, dtype=wp.vec3, **z), wp.zeros(nbody, dtype=wp.vec3, **z), wp.zeros(nbody, dtype=float, **z))
-        self.outputs = (self.force, self.torque, self.wetted, self.damp_lin, self.damp_ang, self.damp_hinge, self.blocks, *fast)
-        self.n_step_outputs = 7  # zeroed every launch; the fast wrench only when all elements are evaluated
+        self.all_index = wp.array(np.arange(self.n, dtype=np.int32), dtype=wp.int32, **z)
+        self.all_count = wp.array(np.array([self.n], np.int32), dtype=wp.int32, **z)
+        self.slow_index = wp.zeros(self.n, dtype=wp.int32, **z)
+        self.slow_count = wp.zeros(1, dtype=wp.int32, **z)
         xpos, xmat, cvel, sub, com = self.dev_in
         chunk = CPU_CHUNK if self.cpu else 1
-        self.cmd = wp.launch(wrench_kernel, dim=(self.n + chunk - 1) // chunk, device=device, record_cmd=True,
-                             inputs=[self.centroid, self.normal, self.area, self.body, xpos, xmat, cvel, sub, self.ref, com,
-                                     self.root, self.hinge, float(surface), float(zeta), float(lam), float(v_eps),
-                                     float(lead), float(lift), float(shear), int(mode), FD_STEP * float(v_eps),
-                                     min(float(jacobian_speed), 1e30), 1, self.slow, chunk, *self.outputs])
-        self.all_elements = 1
+        self.cmds = []
+        for every, index, count in ((1, self.all_index, self.all_count), (0, self.slow_index, self.slow_count)):
+            self.cmds.append(wp.launch(
+                wrench_kernel, dim=(self.n + chunk - 1) // chunk, device=device, record_cmd=True,
+                inputs=[self.centroid, self.normal, self.area, self.body, xpos, xmat, cvel, sub, self.ref, com,
+                        self.root, self.hinge, float(surface), float(zeta), float(lam), float(v_eps),
+                        float(lead), float(lift), float(shear), int(mode), FD_STEP * float(v_eps),
+                        min(float(jacobian_speed), 1e30), every, self.slow, index, count, chunk, *self.outputs]))
+        self.cmd = self.cmds[0]
         self.wrench = np.zeros((nbody, 6))
-        if self.cpu:
-            self.out = tuple(a.numpy() for a in self.outputs)  # views
 
     def compute(self, xpos: np.ndarray, rot: np.ndarray, vel: np.ndarray, omega: np.ndarray,
                 com: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -198,25 +210,27 @@ class RftWrench:
         kinematics). With ``all_elements`` False only the elements that were slower than
         ``jacobian_speed`` at the last evaluation of all are evaluated; the others' wrench is
         that of the last evaluation of all (held)."""
-        k = len(self.outputs) if all_elements else self.n_step_outputs
         if self.cpu:
-            for o in self.out[:k]:
-                o.fill(0.0)
+            self.host_out[: None if all_elements else self.n_step_floats] = 0.0
         else:
             for d, h in zip(self.dev_in, self._shaped):
                 d.assign(h)
-            for a in self.outputs[:k]:
+            for a in self.outputs[: None if all_elements else 7]:
                 a.zero_()
-        flag = int(all_elements)
-        if flag != self.all_elements:
-            self.cmd.set_param_by_name("all_elements", flag)
-            self.all_elements = flag
-        self.cmd.launch()
+        self.cmds[0 if all_elements else 1].launch()
+        if all_elements:  # the slow elements' list for the launches until the next evaluation of all
+            idx = np.flatnonzero(self.slow.numpy()).astype(np.int32)
+            if self.cpu:
+                self.slow_index.numpy()[: len(idx)] = idx
+                self.slow_count.numpy()[0] = len(idx)
+            else:
+                self.slow_index.assign(np.concatenate([idx, np.zeros(self.n - len(idx), np.int32)]))
+                self.slow_count.assign(np.array([len(idx)], np.int32))
         if not self.cpu:
             self.out = tuple(a.numpy() for a in self.outputs)
         o = self.out
-        self.wrench[:, :3] = o[0] + o[7]
-        self.wrench[:, 3:] = o[1] + o[8]
+        np.add(o[0], o[7], out=self.wrench[:, :3])
+        np.add(o[1], o[8], out=self.wrench[:, 3:])
         return self.wrench.copy(), (o[2] + o[9]).astype(np.float64)
 
     def damping(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -231,7 +245,7 @@ class RftWrench:
         blocks ``sum K, -K S, S K, -S K S`` (nbody, 4, 3, 3) of the derivative of its wrench
         (force N, moment about its COM N m; world) with respect to its twist (COM velocity m/s,
         angular velocity rad/s; world), see :func:`graindrill.rft.stress.wrench_kernel`."""
-        return self.out[6].astype(np.float64)
+        return self.out[6]
 
 
 class RftGrainEffect(Effect):
@@ -249,7 +263,7 @@ class RftGrainEffect(Effect):
         self.zeta, self.lam, self.lift, cal = resolved_parameters(cfg)
         self.calibration_bed = cal.get("bed")
         m = sim.model
-        el = machine_elements(scene.machine, sim.body_ids, cfg.mesh_segments, cfg.element_edge, cfg.merge_quads)
+        el = machine_elements(scene.machine, sim.body_ids, cfg.mesh_segments, cfg.element_edge)
         self.n_elements = len(el.area)
         self.com_local = m.body_ipos.copy()
         self.root = m.body_rootid.copy()

@@ -123,16 +123,16 @@ def rft_traction(n: wp.vec3, v: wp.vec3, depth: float, zeta: float, lam: float, 
     ``depth`` m below the free surface (see the module docstring; ``shear``: wall-friction
     stress per depth of a face sliding along itself, Pa/m)."""
     zero = wp.vec3(0.0, 0.0, 0.0)
-    ze = effective_depth(depth, lam)
     speed = wp.length(v)
-    if ze <= 0.0 or speed <= 1.0e-12:
+    if depth <= 0.0 or speed <= 1.0e-12:
         return zero
     vh = v / speed
     x = wp.dot(n, vh)
     lead_w = wp.clamp(x / lead, 0.0, 1.0)
     slide_w = 1.0 - wp.min(wp.abs(x) / lead, 1.0)
     if lead_w <= 0.0 and slide_w <= 0.0:
-        return zero
+        return zero  # trailing: before the saturation's exp, the costliest call
+    ze = effective_depth(depth, lam)
     ez = wp.vec3(0.0, 0.0, 1.0)
     hor = wp.vec3(vh[0], vh[1], 0.0)
     hl = wp.length(hor)
@@ -214,7 +214,8 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
                   cvel: wp.array(dtype=wp.spatial_vectord), vref: wp.array(dtype=wp.vec3d), ref: wp.array(dtype=wp.int32),
                   com: wp.array(dtype=wp.vec3d), root: wp.array(dtype=wp.int32), hinge: wp.array(dtype=wp.vec3),
                   surface: float, zeta: float, lam: float, v_eps: float, lead: float, lift: float, shear: float, mode: int,
-                  fd_step: float, jac_speed: float, all_elements: int, slow: wp.array(dtype=wp.int32), chunk: int,
+                  fd_step: float, jac_speed: float, all_elements: int, slow: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32),
+                  count: wp.array(dtype=wp.int32), chunk: int,
                   force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3), wetted: wp.array(dtype=float),
                   damp_lin: wp.array(dtype=wp.vec3), damp_ang: wp.array(dtype=wp.vec3), damp_hinge: wp.array(dtype=float),
                   blocks: wp.array2d(dtype=wp.mat33), force_fast: wp.array(dtype=wp.vec3),
@@ -226,15 +227,16 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
     RFT force into ``force[body]``, its moment about ``com[body]`` (world) into ``torque[body]``
     and the loaded area into ``wetted[body]``.
 
-    Each thread takes ``chunk`` consecutive elements (on the CPU a thread per element would
-    copy the kernel's arguments once per element).
+    Thread ``i`` takes the elements ``index[i chunk ... (i + 1) chunk)`` below ``count[0]``
+    (on the CPU a thread per element would copy the kernel's arguments once per element).
 
-    Slow and fast elements (multirate): with ``all_elements`` every element is evaluated and
-    marked ``slow[e] = |v| < jac_speed``; a fast one's wrench goes to ``force_fast``,
-    ``torque_fast``, ``wetted_fast`` instead. Without, only the elements marked slow are
-    evaluated (the caller holds the fast wrench of the last evaluation of all).
+    Slow and fast elements (multirate): with ``all_elements`` (``index`` then lists every
+    element) each element is marked ``slow[e] = |v| < jac_speed``, and a fast one's wrench goes
+    to ``force_fast``, ``torque_fast``, ``wetted_fast`` instead. Without, ``index`` lists the
+    elements marked slow (the caller holds the fast wrench of the last evaluation of all).
 
-    ``mode`` :data:`MODE_FULL`: each loaded slow element (``|v| < jac_speed``, m/s) adds its
+    ``mode`` :data:`MODE_FULL`: each submerged slow element (``|v| < jac_speed``, m/s; loaded or
+    not: at rest the stress is zero, its derivative is not) adds its
     force Jacobian ``K = df/dv`` (N s/m, :func:`traction_jacobian` times the area) to its
     body's 6x6 derivative of ``(force, moment about com)`` with respect to the body's twist
     ``(v_com, omega)`` (world), as four 3x3 blocks ``blocks[body, 0..3] = sum K, -K S, S K,
@@ -252,11 +254,10 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
     (``damp_ang[root]``, ``u = e x r``, ``r`` from the root's origin), and the element's own
     body's hinge (``damp_hinge[body]``, axis ``hinge[body]`` in the body frame, zero: none)."""
     i = wp.tid()
-    e0 = i * chunk
-    e1 = wp.min(e0 + chunk, centroid.shape[0])
-    for e in range(e0, e1):
-        if all_elements == 0 and slow[e] == 0:
-            continue
+    q0 = i * chunk
+    q1 = wp.min(q0 + chunk, count[0])
+    for q in range(q0, q1):
+        e = index[q]
         b = body[e]
         R = wp.mat33(rot[b])
         xb = wp.vec3(xpos[b])
@@ -279,13 +280,15 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
             wp.atomic_add(force_fast, b, f)
             wp.atomic_add(torque_fast, b, wp.cross(rc, f))
             wp.atomic_add(wetted_fast, b, area[e])
-        elif fl > 0.0:
+        elif is_slow != 0:
             rc = c - wp.vec3(com[b])
-            wp.atomic_add(force, b, f)
-            wp.atomic_add(torque, b, wp.cross(rc, f))
-            wp.atomic_add(wetted, b, area[e])
+            if fl > 0.0:
+                wp.atomic_add(force, b, f)
+                wp.atomic_add(torque, b, wp.cross(rc, f))
+                wp.atomic_add(wetted, b, area[e])
             if mode == MODE_FULL:
-                if wp.length(v) < jac_speed:
+                # also where the stress is zero (at rest, trailing): its derivative need not be
+                if depth > 0.0 and wp.length(v) < jac_speed:
                     K = traction_jacobian(n, v, t, depth, zeta, lam, v_eps, lead, lift, shear, fd_step) * area[e]
                     S = wp.skew(rc)
                     KS = K * S
@@ -293,7 +296,7 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
                     wp.atomic_add(blocks, b, 1, -KS)
                     wp.atomic_add(blocks, b, 2, S * K)
                     wp.atomic_add(blocks, b, 3, -(S * KS))
-            elif mode == MODE_DIAGONAL:
+            elif mode == MODE_DIAGONAL and fl > 0.0:
                 speed = wp.length(v)
                 vh = v / speed
                 kc = fl / speed

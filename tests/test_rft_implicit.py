@@ -1,0 +1,135 @@
+"""The full-Jacobian linearly implicit RFT step (graindrill.rft.implicit, MuJoCo C): the
+kernel's Jacobian blocks against an analytic damper and against finite differences of the
+generalised RFT force, convergence in the step, the motors' saturating servos, start from rest."""
+
+import math
+
+import mujoco
+import numpy as np
+import pytest
+
+from graindrill.errors import InputError
+from graindrill.rft.effect import Elements, RftWrench
+from graindrill.rft.stress import FD_STEP, MODE_FULL
+
+
+def short_scene(dt: float, extra: list[str] = ()):
+    from graindrill.scene import load_scene
+
+    return load_scene("default_rft", ["duration=0.8", "rotors.screws.start=0.1", "rotors.conveyor.start=0.1",
+                                      f"physics.timestep={dt}", "output.interval=0.01", *extra])
+
+
+def test_plate_jacobian_is_the_viscous_damper():
+    """A horizontal plate pushed down below v_eps: f_z = zeta z A |v| / v_eps, so the force block
+    is d f_z / d v_z = -zeta z A / v_eps, and the moment block about the COM is S K."""
+    c = np.array([[0.03, -0.02, 0.0]])
+    el = Elements(c, np.array([[0, 0, -1.0]]), np.array([0.01]), np.array([1], np.int32))
+    zeta, depth, surface, v_eps = 2.0e5, 0.3, 1.0, 0.02
+    k = RftWrench(el, 2, "cpu", surface, zeta, 0.0, v_eps, 0.1, mode=MODE_FULL)
+    xpos = np.array([[0, 0, 0], [0.1, 0.2, surface - depth]])
+    com = xpos + np.array([[0, 0, 0], [0.0, 0.0, 0.05]])
+    w, _ = k.compute(xpos, np.tile(np.eye(3), (2, 1, 1)), np.array([[0, 0, 0], [0, 0, -0.005]]), np.zeros((2, 3)), com)
+    assert w[1, 2] == pytest.approx(zeta * depth * 0.01 * 0.005 / v_eps, rel=1e-4)
+    B = k.jacobian_blocks()[1]
+    assert B[0][2, 2] == pytest.approx(-zeta * depth * 0.01 / v_eps, rel=1e-3)
+    r = xpos[1] + c[0] - com[1]
+    S = np.array([[0, -r[2], r[1]], [r[2], 0, -r[0]], [-r[1], r[0], 0]])
+    np.testing.assert_allclose(B[2], S @ B[0], rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(B[1], -B[0] @ S, rtol=1e-4, atol=1e-3)
+    np.testing.assert_allclose(B[3], -S @ B[0] @ S, rtol=1e-4, atol=1e-3)
+
+
+def test_full_jacobian_matches_finite_differences(tmp_path, monkeypatch):
+    """On the drilling machine, J = sum_b Jb^T H_b Jb from the kernel's blocks equals finite
+    differences of the generalised RFT force over the free joint's translations (the same
+    velocity step as the kernel's: exact up to float32) and, more loosely (a rigid rotation
+    perturbs every element differently, across the leading share's kinks), its rotations."""
+    monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
+    from graindrill.simulation import Simulation
+
+    sim = Simulation(short_scene(3e-3, ["grain.jacobian_speed=1000"]))
+    for _ in range(60):
+        sim.step()
+    eff = sim.effects[0]
+    m, d = sim.model, sim.backend.sync_kinematics()
+
+    def q_rft() -> np.ndarray:
+        mujoco.mj_comVel(m, d)
+        wr, _ = eff.kernel.compute_bound()
+        q = np.zeros(m.nv)
+        for b in range(1, m.nbody):
+            jp, jr = np.zeros((3, m.nv)), np.zeros((3, m.nv))
+            mujoco.mj_jacBodyCom(m, d, jp, jr, b)
+            q += jp.T @ wr[b, :3] + jr.T @ wr[b, 3:]
+        return q
+
+    q0 = q_rft()
+    eff.full_step.begin(d, eff.kernel.jacobian_blocks())
+    J = eff.full_step.J.copy()
+    v0 = d.qvel.copy()
+    fd = np.zeros_like(J)
+    for i in range(6):
+        eps = FD_STEP * eff.cfg.v_eps * (1.0 if i < 3 else 1.0 / 0.3)  # rotations: about 0.3 m lever
+        d.qvel[:] = v0
+        d.qvel[i] += eps
+        fd[:, i] = (q_rft() - q0) / eps
+    d.qvel[:] = v0
+    scale = np.abs(fd[:, :6]).max()
+    assert scale > 1e3
+    np.testing.assert_allclose(J[:, :3], fd[:, :3], atol=2e-3 * scale)
+    assert np.linalg.norm(J[:, 3:6] - fd[:, 3:6]) < 0.15 * np.linalg.norm(fd[:, 3:6])
+
+
+def test_full_step_converges_and_the_servos_saturate_implicitly(tmp_path, monkeypatch):
+    """Displacement and screw torque of a 3 ms full-Jacobian step within 7 % and 2 % of a 0.25 ms
+    one, itself within 3 % of an explicit 0.125 ms step (an independent reference). The unloaded
+    conveyor (light, torque-limited) holds its target at 3 ms; with MuJoCo's own step (its
+    clamped servo explicit, the diagonal RFT damping) it chatters by tens of rad/s."""
+    monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
+    from graindrill.outputs import read_timeseries
+    from graindrill.simulation import Simulation
+
+    runs = {}
+    for name, dt, extra in (("fine", 2.5e-4, []), ("coarse", 3e-3, []), ("explicit", 1.25e-4, ["grain.implicit=false"]),
+                            ("diagonal", 3e-3, ['grain.jacobian="diagonal"'])):
+        s = Simulation(short_scene(dt, extra)).run(tmp_path / name, progress=False)
+        ts = {k: np.asarray(v) for k, v in read_timeseries(tmp_path / name / "timeseries.csv").items()}
+        late = ts["t"] > 0.4
+        runs[name] = dict(disp=s["displacement_m"], torque=float(np.mean([ts[f"screw{i}_torque"][late] for i in range(1, 5)])),
+                          conveyor_rpm=ts["conveyor_rpm"][late], conveyor_torque=ts["conveyor_torque"][late])
+    print({k: (v["disp"], v["torque"]) for k, v in runs.items()})
+    fine = runs["fine"]
+    assert fine["disp"] > 0.005 and fine["torque"] > 1.0
+    assert abs(runs["coarse"]["disp"] / fine["disp"] - 1) < 0.07  # 4.7 % here (the start-up weighs more than in 3.27 s: 3.2 %)
+    assert abs(runs["coarse"]["torque"] / fine["torque"] - 1) < 0.02
+    assert abs(runs["explicit"]["disp"] / fine["disp"] - 1) < 0.03
+    target = 420.0
+    np.testing.assert_allclose(runs["coarse"]["conveyor_rpm"], target, rtol=5e-3)
+    assert np.abs(runs["coarse"]["conveyor_torque"]).max() < 20.0  # inside its limit, not clamped
+    assert np.abs(runs["diagonal"]["conveyor_rpm"] - target).max() > 0.1 * target
+
+
+def test_start_from_rest_is_stable_at_large_steps(tmp_path, monkeypatch):
+    """The machine released at rest in the pile: the elements' Jacobian is taken where their
+    stress is still zero, so even a 4 ms step (free fall would reach twice v_eps in one step)
+    settles it: it creeps, it does not tip."""
+    monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
+    from graindrill.kinematics import heading_pitch
+    from graindrill.simulation import Simulation
+
+    sim = Simulation(short_scene(4e-3, ["rotors.screws.start=1", "rotors.conveyor.start=1"]))
+    top = 0.0
+    for _ in range(60):
+        sim.step()
+        top = max(top, float(np.abs(sim.data.qvel[:3]).max()))
+    assert abs(heading_pitch(sim.forward_axis())[1] + 90.0) < 0.05
+    assert top < sim.scene.grain.get("v_eps", 0.02) and math.isfinite(top)
+
+
+def test_full_jacobian_needs_mujoco_c():
+    from graindrill.simulation import Simulation
+
+    with pytest.raises(InputError) as e:
+        Simulation(short_scene(3e-3, ['physics.backend="mujoco_warp"']))
+    assert "grain.jacobian" in str(e.value) and "diagonal" in str(e.value)
