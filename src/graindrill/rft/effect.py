@@ -1,12 +1,20 @@
 """The ``rft`` grain effect: resistive force theory on the machine's surface elements.
 
 Elements are the triangles of each part's watertight body-frame mesh from
-:mod:`graindrill.machine.geometry` (the one source of geometry): centroid, area, outward
-normal and MuJoCo body id, held on the device. Per MuJoCo step the bodies' poses and
-velocities (consistent with qpos, qvel; as in the ``dem`` effect) go to the device, one
-warp kernel (:func:`graindrill.rft.stress.wrench_kernel`) computes every element's
-traction and reduces force and moment per body, and the wrench goes into MuJoCo's
-``xfrc_applied`` (force at the body's centre of mass, moment about it, world frame).
+:mod:`graindrill.machine.geometry` (the one source of geometry; :mod:`graindrill.rft.elements`):
+centroid, area, outward normal and MuJoCo body id, held on the device. Per MuJoCo step the
+bodies' poses and velocities (MuJoCo's ``xpos``, ``xmat``, ``cvel``, consistent with qpos,
+qvel; read in place on the CPU) go to one warp kernel
+(:func:`graindrill.rft.stress.wrench_kernel`) that computes every element's traction and
+reduces force and moment per body, and the wrench goes into MuJoCo's ``xfrc_applied`` (force
+at the body's centre of mass, moment about it, world frame).
+
+The step (``grain.implicit``, ``grain.jacobian``): with ``"full"`` (MuJoCo C) the kernel also
+sums each body's 6x6 derivative of its wrench with respect to its twist over the slow
+elements, and :class:`graindrill.rft.implicit.FullImplicitStep` corrects MuJoCo's step to the
+linearly implicit one in the RFT force and in the motors' saturating servos (docs/rft.md);
+with ``"diagonal"`` the diagonal of a damping estimate goes into MuJoCo's ``dof_damping``
+(any backend).
 
 The bore (ours): the grain model is a free-surface pile *outside* the machine. Elements
 that face grain inside the shell's bore (the shell's inner wall, every conveyor element
