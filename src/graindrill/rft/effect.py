@@ -43,7 +43,7 @@ from graindrill.kinematics import grain_wrench_columns
 from graindrill.machine.params import ROTOR_NAMES
 from graindrill.paths import scenes_dir
 from graindrill.rft.elements import Elements, machine_elements, outer_pile_mask, triangles
-from graindrill.rft.implicit import FullImplicitStep
+from graindrill.rft.implicit import FullImplicitStep, implicit_integrator
 from graindrill.rft.stress import FD_STEP, MODE_DIAGONAL, MODE_EXPLICIT, MODE_FULL, wrench_kernel
 
 CALIBRATION_FILE = "rft_calibration.json"
@@ -276,7 +276,7 @@ class RftGrainEffect(Effect):
         self.com_local = m.body_ipos.copy()
         self.root = m.body_rootid.copy()
         self._place_machine(sim, el)
-        self.mode = step_mode(cfg, scene.physics.backend)
+        self.mode = step_mode(cfg, scene.physics.backend, implicit_integrator(m))
         d = sim.data
         self.kernel = RftWrench(el, m.nbody, scene.physics.device, cfg.surface, self.zeta, self.lam, cfg.v_eps, cfg.lead_width,
                                  self.lift, m.body_rootid, shear_per_depth(cfg), hinge_axes(m), self.mode,
@@ -356,8 +356,9 @@ class RftGrainEffect(Effect):
                 "bed_surface_m": self.cfg.surface, "rft_v_eps_mps": self.cfg.v_eps}
 
 
-def step_mode(cfg: RftConfig, backend: str) -> int:
-    """The kernel's mode for ``grain.implicit`` / ``grain.jacobian`` on ``physics.backend``."""
+def step_mode(cfg: RftConfig, backend: str, implicit_model: bool = True) -> int:
+    """The kernel's mode for ``grain.implicit`` / ``grain.jacobian`` on ``physics.backend`` (and a
+    model whose integrator is ``implicit_model``: implicitfast or implicit)."""
     if not cfg.implicit:
         return MODE_EXPLICIT
     if cfg.jacobian == "diagonal":
@@ -365,6 +366,9 @@ def step_mode(cfg: RftConfig, backend: str) -> int:
     if backend != "mujoco_c":
         raise InputError("grain.jacobian", cfg.jacobian, f"'diagonal' with physics.backend = '{backend}' (the full-Jacobian step "
                                                          "corrects MuJoCo C's step on the host; with 'diagonal' use a 0.5 ms step)")
+    if not implicit_model:
+        raise InputError("grain.jacobian", cfg.jacobian, "'diagonal' for a model whose integrator is not implicitfast or implicit "
+                                                         "(the full-Jacobian step reads MuJoCo's qDeriv)")
     return MODE_FULL
 
 

@@ -28,6 +28,11 @@ import mujoco
 import numpy as np
 
 
+def implicit_integrator(m: mujoco.MjModel) -> bool:
+    """Whether ``m`` steps with ``implicitfast`` or ``implicit`` (whose ``qDeriv`` the step reads)."""
+    return int(m.opt.integrator) in (int(mujoco.mjtIntegrator.mjINT_IMPLICITFAST), int(mujoco.mjtIntegrator.mjINT_IMPLICIT))
+
+
 def servo_actuators(m: mujoco.MjModel) -> np.ndarray:
     """Actuators taken implicitly with their saturation: force-limited, no activation, fixed
     gain, affine bias with a velocity term, on a hinge or slide joint of its own (one actuator
@@ -56,13 +61,12 @@ class FullImplicitStep:
     and the velocity at the step's start), :meth:`finish` after it (the correction)."""
 
     def __init__(self, m: mujoco.MjModel, bodies: np.ndarray) -> None:
-        if m.opt.integrator != mujoco.mjtIntegrator.mjINT_IMPLICITFAST and m.opt.integrator != mujoco.mjtIntegrator.mjINT_IMPLICIT:
+        if not implicit_integrator(m):
             raise ValueError("the full-Jacobian RFT step needs MuJoCo's implicitfast or implicit integrator")
         self.m = m
         nv = m.nv
         self.bodies = np.asarray(bodies, dtype=int)  # bodies that carry RFT elements
         self.jac = np.zeros((len(self.bodies), 6, nv))
-        self.H = np.zeros((len(self.bodies), 6, 6))
         self.J = np.zeros((nv, nv))
         self.qvel0 = np.zeros(nv)
         self.M = np.zeros((nv, nv))
