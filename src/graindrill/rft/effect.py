@@ -213,6 +213,9 @@ class RftWrench:
         cv[:, :3], cv[:, 3:] = omega, vel
         return self.compute_bound()
 
+    #: whether launches over the slow elements only will follow (their list is kept up to date)
+    multirate = True
+
     def compute_bound(self, all_elements: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`compute` from the source arrays as they are now (``MjData`` with current
         kinematics). With ``all_elements`` False only the elements that were slower than
@@ -226,7 +229,7 @@ class RftWrench:
             for a in self.outputs[: None if all_elements else 7]:
                 a.zero_()
         self.cmds[0 if all_elements else 1].launch()
-        if all_elements:  # the slow elements' list for the launches until the next evaluation of all
+        if all_elements and self.multirate:  # the slow elements' list for the launches until the next evaluation of all
             idx = np.flatnonzero(self.slow.numpy()).astype(np.int32)
             if self.cpu:
                 self.slow_index.numpy()[: len(idx)] = idx
@@ -283,6 +286,7 @@ class RftGrainEffect(Effect):
                                  cfg.jacobian_speed if self.mode == MODE_FULL else math.inf,
                                  sources=dict(xpos=d.xpos, xmat=d.xmat, cvel=d.cvel, subtree_com=d.subtree_com, xipos=d.xipos))
         self.full_step = FullImplicitStep(m, np.unique(el.body)) if self.mode == MODE_FULL else None
+        self.kernel.multirate = self.mode == MODE_FULL and cfg.fast_every > 1
         self.base_damping = m.dof_damping.copy()
         self.free = [(int(m.jnt_bodyid[j]), int(m.jnt_dofadr[j])) for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
         hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]

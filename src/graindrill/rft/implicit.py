@@ -123,15 +123,16 @@ class FullImplicitStep:
         Python: a handful of servos."""
         if not self.servo_params:
             return np.linalg.solve(L, rhs)
-        ctrl, alen, avel, aforce, D = d.ctrl, d.actuator_length, d.actuator_velocity, d.actuator_force, self.D
+        ctrl, alen, avel = d.ctrl.tolist(), d.actuator_length.tolist(), d.actuator_velocity.tolist()
+        aforce, ddiag, ldiag, rhs0 = d.actuator_force.tolist(), self.D.diagonal().tolist(), L.diagonal().tolist(), rhs.tolist()
         rows = []
         for i, j, g, slope, lo, hi, gain, b0, b1, crange, kept_below in self.servo_params:
-            c = float(ctrl[i]) if crange is None else min(max(float(ctrl[i]), crange[0]), crange[1])
+            c = ctrl[i] if crange is None else min(max(ctrl[i], crange[0]), crange[1])
             # unclamped force at the step's start (MuJoCo's actuator_length/velocity are of that state)
-            u = gain * c + b0 + b1 * float(alen[i]) + (slope / g) * float(avel[i])
+            u = gain * c + b0 + b1 * alen[i] + (slope / g) * avel[i]
             # take out MuJoCo's own servo terms: its explicit force, and its derivative where it kept one
-            diag = float(L[j, j]) + (h * g * slope if float(D[j, j]) < kept_below else 0.0)
-            r0 = float(rhs[j]) - h * g * float(aforce[i])
+            diag = ldiag[j] + (h * g * slope if ddiag[j] < kept_below else 0.0)
+            r0 = rhs0[j] - h * g * aforce[i]
             state = -1 if u <= lo else (1 if u >= hi else 0)
             rows.append([i, j, g, slope, lo, hi, u, diag, r0, state])
         self.iterations = 0
@@ -141,10 +142,11 @@ class FullImplicitStep:
                 L[j, j] = diag - h * g * slope if state == 0 else diag
                 rhs[j] = r0 + h * g * (u if state == 0 else (lo if state < 0 else hi))
             dv = np.linalg.solve(L, rhs)
+            dvl = dv.tolist()
             changed = False
             for row in rows:
                 slope, lo, hi, u, state = row[3], row[4], row[5], row[6], row[9]
-                w = u + slope * float(dv[row[1]])
+                w = u + slope * dvl[row[1]]
                 new = state
                 if state == 0:
                     new = 1 if w > hi else (-1 if w < lo else 0)
@@ -161,5 +163,5 @@ class FullImplicitStep:
         for k, row in enumerate(rows):
             f = min(max(row[-1], row[4]), row[5])
             self.servo_force[k] = f
-            aforce[row[0]] = f
+            d.actuator_force[row[0]] = f
         return dv
