@@ -1,12 +1,20 @@
 """The ``rft`` grain effect: resistive force theory on the machine's surface elements.
 
 Elements are the triangles of each part's watertight body-frame mesh from
-:mod:`graindrill.machine.geometry` (the one source of geometry): centroid, area, outward
-normal and MuJoCo body id, held on the device. Per MuJoCo step the bodies' poses and
-velocities (consistent with qpos, qvel; as in the ``dem`` effect) go to the device, one
-warp kernel (:func:`graindrill.rft.stress.wrench_kernel`) computes every element's
-traction and reduces force and moment per body, and the wrench goes into MuJoCo's
-``xfrc_applied`` (force at the body's centre of mass, moment about it, world frame).
+:mod:`graindrill.machine.geometry` (the one source of geometry; :mod:`graindrill.rft.elements`):
+centroid, area, outward normal and MuJoCo body id, held on the device. Per MuJoCo step the
+bodies' poses and velocities (MuJoCo's ``xpos``, ``xmat``, ``cvel``, consistent with qpos,
+qvel; read in place on the CPU) go to one warp kernel
+(:func:`graindrill.rft.stress.wrench_kernel`) that computes every element's traction and
+reduces force and moment per body, and the wrench goes into MuJoCo's ``xfrc_applied`` (force
+at the body's centre of mass, moment about it, world frame).
+
+The step (``grain.implicit``, ``grain.jacobian``): with ``"full"`` (MuJoCo C) the kernel also
+sums each body's 6x6 derivative of its wrench with respect to its twist over the slow
+elements, and :class:`graindrill.rft.implicit.FullImplicitStep` corrects MuJoCo's step to the
+linearly implicit one in the RFT force and in the motors' saturating servos (docs/rft.md);
+with ``"diagonal"`` the diagonal of a damping estimate goes into MuJoCo's ``dof_damping``
+(any backend).
 
 The bore (ours): the grain model is a free-surface pile *outside* the machine. Elements
 that face grain inside the shell's bore (the shell's inner wall, every conveyor element
@@ -31,13 +39,17 @@ import warp as wp
 from graindrill.effects import Effect
 from graindrill.errors import InputError
 from graindrill.fields import build, param
-from graindrill.kinematics import body_origin_velocities, grain_wrench_columns
-from graindrill.machine import geometry
-from graindrill.machine.params import ROTOR_NAMES, MachineParams
+from graindrill.kinematics import grain_wrench_columns
+from graindrill.machine.params import ROTOR_NAMES
 from graindrill.paths import scenes_dir
-from graindrill.rft.stress import wrench_kernel
+from graindrill.rft.elements import Elements, machine_elements, outer_pile_mask, triangles
+from graindrill.rft.implicit import FullImplicitStep, implicit_integrator
+from graindrill.rft.stress import FD_STEP, MODE_DIAGONAL, MODE_EXPLICIT, MODE_FULL, wrench_kernel
 
 CALIBRATION_FILE = "rft_calibration.json"
+#: elements per kernel thread on the CPU (one per thread on CUDA)
+CPU_CHUNK = 256
+__all__ = ["Elements", "RftConfig", "RftGrainEffect", "RftWrench", "machine_elements", "outer_pile_mask", "triangles"]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -59,67 +71,23 @@ class RftConfig:
     v_eps: float = param(0.02, unit="m/s", lo=1e-5, hi=10.0, doc="below this element speed the stress scales with |v|/v_eps")
     lead_width: float = param(0.1, lo=1e-3, hi=1.0, doc="leading-face share ramps from 0 to 1 over n.v/|v| in [-w, w]")
     mesh_segments: int = param(16, lo=16, hi=512, doc="mesh segments per turn/circle of the element meshes")
+    element_edge: float = param(0.1, unit="m", lo=0.005, hi=10.0, doc="longest straight profile edge of the element meshes")
     bulk_density: float = param(720.0, unit="kg/m3", lo=1.0, hi=1e4,
                                 doc="bulk density of the pile (spec soybean 1200 kg/m3 at 0.6 packing) for the wall friction")
-    implicit: bool = param(True, doc="linearly implicit RFT damping through MuJoCo's joint damping (False: explicit; "
-                                     "the result then depends on the step, see docs/rft.md)")
+    implicit: bool = param(True, doc="linearly implicit RFT step (False: explicit; the result then depends on the step, "
+                                     "see docs/rft.md)")
+    jacobian_speed: float = param(0.2, unit="m/s", lo=0.0, hi=1e3,
+                                  doc="elements slower than this give their force Jacobian to the full-Jacobian step")
+    fast_every: int = param(1, lo=1, hi=64,
+                            doc="elements at least jacobian_speed fast (the turning blades and drums) are evaluated every "
+                                "this many steps, their wrench held in between (the full-Jacobian step only)")
+    jacobian: str = param("full", choices=("full", "diagonal"),
+                          doc="implicit step with the full generalised Jacobian of the RFT force and the motors' saturating "
+                              "servos (MuJoCo C only), or with its diagonal as MuJoCo joint damping (any backend; needs a "
+                              "0.5 ms step)")
     lift_scale: float | None = param(None, lo=0.0, hi=2.0,
                                      doc="factor on Li's motion-independent lift terms A00 + A10 cos 2b; None: the calibration's "
                                          "(1 = Li's generic fit if the file has none)")
-
-
-@dataclasses.dataclass(frozen=True, eq=False)
-class Elements:
-    """Surface elements (body frame): centroid (N,3) m, outward unit normal (N,3), area (N,) m^2,
-    MuJoCo body id (N,), and the body name of each id."""
-
-    centroid: np.ndarray
-    normal: np.ndarray
-    area: np.ndarray
-    body: np.ndarray
-
-
-def triangles(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Centroids (F,3), outward unit normals (F,3) and areas (F,) of a mesh's triangles."""
-    a, b, c = (vertices[faces[:, k]] for k in range(3))
-    cr = np.cross(b - a, c - a)
-    area2 = np.linalg.norm(cr, axis=1)
-    ok = area2 > 1e-14
-    return ((a + b + c)[ok] / 3.0, cr[ok] / area2[ok, None], 0.5 * area2[ok])
-
-
-def outer_pile_mask(p: MachineParams, body: str, c: np.ndarray, n: np.ndarray) -> np.ndarray:
-    """Which elements (body frame centroids ``c``, normals ``n``) touch the outer pile (see
-    the module docstring): not the shell's inner wall, nothing of the conveyor inside the
-    bore, not the screws' cavity walls."""
-    rad = np.hypot(c[:, 1], c[:, 2])
-    if body == "shell":
-        n_rad = (n[:, 1] * c[:, 1] + n[:, 2] * c[:, 2]) / np.maximum(rad, 1e-12)
-        return ~((n_rad < -0.5) & (rad < 0.5 * (p.shell_inner_radius + p.shell_outer_radius)))
-    if body == "conveyor":
-        return ~((rad < p.shell_inner_radius) & (np.abs(c[:, 0]) < 0.5 * p.shell_length))
-    lay = geometry.screw_layout(p)
-    x = c[:, 0]
-    prof = np.where(x <= lay.x_front, p.drum_radius, geometry.nose_radius(p, np.clip(x, lay.x_front, lay.x_tip)))
-    cavity = (x > lay.x_rear + 0.5 * p.drum_wall) & (x < lay.x_tip) & (rad < prof - 0.5 * p.drum_wall)
-    return ~cavity
-
-
-def machine_elements(p: MachineParams, body_ids: dict[str, int], segments: int = 16) -> Elements:
-    """The machine's surface elements in contact with the outer pile, grouped by body."""
-    res = geometry.MeshResolution(segments=segments, blade_segments_per_turn=segments, blade_radial=1,
-                                  nose_segments=max(2, segments // 4), max_edge=0.05)
-    solids = geometry.solids(p, res)
-    cs, ns, areas, bodies = [], [], [], []
-    for name in ("shell", *ROTOR_NAMES):
-        for part in solids[name].parts:
-            c, n, a = triangles(np.asarray(part.vertices, float), np.asarray(part.faces, np.int64))
-            keep = outer_pile_mask(p, name, c, n)
-            cs.append(c[keep])
-            ns.append(n[keep])
-            areas.append(a[keep])
-            bodies.append(np.full(int(keep.sum()), body_ids[name], np.int32))
-    return Elements(np.concatenate(cs), np.concatenate(ns), np.concatenate(areas), np.concatenate(bodies))
 
 
 def load_calibration(cfg: RftConfig) -> dict[str, Any]:
@@ -156,11 +124,21 @@ def resolved_parameters(cfg: RftConfig) -> tuple[float, float, float, dict[str, 
 
 class RftWrench:
     """Device arrays for elements and bodies, and the one recorded kernel launch per step.
-    On the CPU the body inputs and wrench outputs alias host numpy buffers (no copies)."""
+
+    Body inputs (float64, world): origins ``xpos`` (nbody, 3), rotations ``xmat`` (nbody, 9),
+    twists ``cvel`` (nbody, 6: angular, then linear at ``subtree_com[ref]``), ``subtree_com``
+    (nbody, 3), centres of mass ``xipos`` (nbody, 3). With ``sources`` (MuJoCo's own ``MjData``
+    arrays of those names and ``ref`` = ``body_rootid``) the kernel reads them in place on the
+    CPU (copied to the device on CUDA): :meth:`compute_bound`. Without, :meth:`compute` copies
+    given poses and velocities into the kernel's own host buffers. Outputs alias host buffers
+    on the CPU."""
+
+    INPUTS = ("xpos", "xmat", "cvel", "subtree_com", "xipos")
 
     def __init__(self, el: Elements, nbody: int, device: str, surface: float, zeta: float, lam: float,
                  v_eps: float, lead: float, lift: float = 1.0, root: np.ndarray | None = None, shear: float = 0.0,
-                 hinge: np.ndarray | None = None, implicit: bool = False) -> None:
+                 hinge: np.ndarray | None = None, mode: int = MODE_EXPLICIT, jacobian_speed: float = math.inf,
+                 sources: dict[str, np.ndarray] | None = None) -> None:
         z = dict(device=device)
         self.cpu = wp.get_device(device).is_cpu
         self.n = len(el.area)
@@ -168,59 +146,117 @@ class RftWrench:
         self.normal = wp.array(el.normal.astype(np.float32), dtype=wp.vec3, **z)
         self.area = wp.array(el.area.astype(np.float32), dtype=float, **z)
         self.body = wp.array(el.body.astype(np.int32), dtype=wp.int32, **z)
-        # inputs: xpos, vel, omega, com (nbody, 3) and rot (nbody, 3, 3); outputs: force, torque, wetted
-        self.host_in = [np.zeros((nbody, 3), np.float32) for _ in range(4)] + [np.zeros((nbody, 3, 3), np.float32)]
-        if self.cpu:
-            self.dev_in = [wp.array(h, dtype=wp.vec3, device=device, copy=False) for h in self.host_in[:4]]
-            self.dev_in.append(wp.array(self.host_in[4], dtype=wp.mat33, device=device, copy=False))
-        else:
-            self.dev_in = [wp.zeros(nbody, dtype=wp.vec3, **z) for _ in range(4)] + [wp.zeros(nbody, dtype=wp.mat33, **z)]
-        self.force, self.torque = wp.zeros(nbody, dtype=wp.vec3, **z), wp.zeros(nbody, dtype=wp.vec3, **z)
-        self.wetted = wp.zeros(nbody, dtype=float, **z)
         root = np.arange(nbody) if root is None else np.asarray(root)
+        self.bound = sources is not None
+        if sources is None:
+            shapes = dict(xpos=(nbody, 3), xmat=(nbody, 9), cvel=(nbody, 6), subtree_com=(nbody, 3), xipos=(nbody, 3))
+            sources = {k: np.zeros(v) for k, v in shapes.items()}
+            ref = np.arange(nbody)  # subtree_com holds each body's own origin: cvel's linear part is at it
+        else:
+            ref = root
+        self.host_in = [sources[k] for k in self.INPUTS]
+        types = (wp.vec3d, wp.mat33d, wp.spatial_vectord, wp.vec3d, wp.vec3d)
+        shaped = [h.reshape(nbody, 3, 3) if k == "xmat" else h for k, h in zip(self.INPUTS, self.host_in)]
+        if self.cpu:
+            self.dev_in = [wp.array(h, dtype=t, device=device, copy=False) for h, t in zip(shaped, types)]
+        else:
+            self.dev_in = [wp.zeros(nbody, dtype=t, **z) for t in types]
+        self._shaped = shaped
+        self.ref = wp.array(np.asarray(ref).astype(np.int32), dtype=wp.int32, **z)
+        # outputs: the per-launch ones (force, torque, wetted, diagonal damping, Jacobian blocks)
+        # then the held fast-element wrench; on the CPU views of one host buffer (zeroed at once)
+        sizes = [(wp.vec3, 3), (wp.vec3, 3), (float, 1), (wp.vec3, 3), (wp.vec3, 3), (float, 1), (wp.mat33, 36),
+                 (wp.vec3, 3), (wp.vec3, 3), (float, 1)]
+        self.n_step_floats = nbody * sum(k for _, k in sizes[:7])
+        if self.cpu:
+            self.host_out = np.zeros(nbody * sum(k for _, k in sizes), np.float32)
+            views, at = [], 0
+            for _t, k in sizes:
+                v = self.host_out[at:at + nbody * k]
+                views.append(v.reshape(nbody, 4, 3, 3) if k == 36 else (v.reshape(nbody, 3) if k == 3 else v))
+                at += nbody * k
+            self.out = tuple(views)
+            self.outputs = tuple(wp.array(v, dtype=t, device=device, copy=False) for v, (t, _) in zip(views, sizes))
+        else:
+            self.outputs = tuple(wp.zeros((nbody, 4) if k == 36 else nbody, dtype=t, **z) for t, k in sizes)
+        self.force, self.torque, self.wetted = self.outputs[:3]
         self.root = wp.array(root.astype(np.int32), dtype=wp.int32, **z)
         hinge = np.zeros((nbody, 3)) if hinge is None else np.asarray(hinge)
         self.hinge = wp.array(hinge.astype(np.float32), dtype=wp.vec3, **z)
-        self.damp_lin = wp.zeros(nbody, dtype=wp.vec3, **z)
-        self.damp_ang = wp.zeros(nbody, dtype=wp.vec3, **z)
-        self.damp_hinge = wp.zeros(nbody, dtype=float, **z)
-        self.outputs = (self.force, self.torque, self.wetted, self.damp_lin, self.damp_ang, self.damp_hinge)
-        xpos, vel, omega, com, rot = self.dev_in
-        self.cmd = wp.launch(wrench_kernel, dim=self.n, device=device, record_cmd=True,
-                             inputs=[self.centroid, self.normal, self.area, self.body, xpos, rot, vel, omega, com,
-                                     self.root, self.hinge, float(surface), float(zeta), float(lam), float(v_eps),
-                                     float(lead), float(lift), float(shear), int(implicit),
-                                     *self.outputs])
-        if self.cpu:
-            self.out = tuple(a.numpy() for a in self.outputs)  # views
+        self.slow = wp.zeros(self.n, dtype=wp.int32, **z)
+        self.all_index = wp.array(np.arange(self.n, dtype=np.int32), dtype=wp.int32, **z)
+        self.all_count = wp.array(np.array([self.n], np.int32), dtype=wp.int32, **z)
+        self.slow_index = wp.zeros(self.n, dtype=wp.int32, **z)
+        self.slow_count = wp.zeros(1, dtype=wp.int32, **z)
+        xpos, xmat, cvel, sub, com = self.dev_in
+        chunk = CPU_CHUNK if self.cpu else 1
+        self.cmds = []
+        for every, index, count in ((1, self.all_index, self.all_count), (0, self.slow_index, self.slow_count)):
+            self.cmds.append(wp.launch(
+                wrench_kernel, dim=(self.n + chunk - 1) // chunk, device=device, record_cmd=True,
+                inputs=[self.centroid, self.normal, self.area, self.body, xpos, xmat, cvel, sub, self.ref, com,
+                        self.root, self.hinge, float(surface), float(zeta), float(lam), float(v_eps),
+                        float(lead), float(lift), float(shear), int(mode), FD_STEP * float(v_eps),
+                        min(float(jacobian_speed), 1e30), every, self.slow, index, count, chunk, *self.outputs]))
+        self.cmd = self.cmds[0]
+        self.wrench = np.zeros((nbody, 6))
 
     def compute(self, xpos: np.ndarray, rot: np.ndarray, vel: np.ndarray, omega: np.ndarray,
                 com: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-body wrench (nbody, 6: force N, moment about ``com`` N m; world) and loaded area
         (nbody,) m^2 for body origins ``xpos``, rotations ``rot`` (nbody,3,3), origin velocities
         ``vel``, angular velocities ``omega`` and centres of mass ``com`` (all world)."""
-        for h, a in zip(self.host_in, (xpos, vel, omega, com, rot.reshape(-1, 3, 3))):
-            h[:] = a
+        if self.bound:
+            raise RuntimeError("this RftWrench reads MuJoCo's arrays: use compute_bound()")
+        xp, xm, cv, sub, ci = self.host_in
+        xp[:], xm[:], sub[:], ci[:] = xpos, np.reshape(rot, (-1, 9)), xpos, com
+        cv[:, :3], cv[:, 3:] = omega, vel
+        return self.compute_bound()
+
+    #: whether launches over the slow elements only will follow (their list is kept up to date)
+    multirate = True
+
+    def compute_bound(self, all_elements: bool = True) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`compute` from the source arrays as they are now (``MjData`` with current
+        kinematics). With ``all_elements`` False only the elements that were slower than
+        ``jacobian_speed`` at the last evaluation of all are evaluated; the others' wrench is
+        that of the last evaluation of all (held)."""
         if self.cpu:
-            for o in self.out:
-                o.fill(0.0)
+            self.host_out[: None if all_elements else self.n_step_floats] = 0.0
         else:
-            for d, h in zip(self.dev_in, self.host_in):
+            for d, h in zip(self.dev_in, self._shaped):
                 d.assign(h)
-            for a in self.outputs:
+            for a in self.outputs[: None if all_elements else 7]:
                 a.zero_()
-        self.cmd.launch()
+        self.cmds[0 if all_elements else 1].launch()
+        if all_elements and self.multirate:  # the slow elements' list for the launches until the next evaluation of all
+            idx = np.flatnonzero(self.slow.numpy()).astype(np.int32)
+            if self.cpu:
+                self.slow_index.numpy()[: len(idx)] = idx
+                self.slow_count.numpy()[0] = len(idx)
+            else:
+                self.slow_index.assign(np.concatenate([idx, np.zeros(self.n - len(idx), np.int32)]))
+                self.slow_count.assign(np.array([len(idx)], np.int32))
         if not self.cpu:
             self.out = tuple(a.numpy() for a in self.outputs)
-        f, t, w = self.out[:3]
-        return np.concatenate([f, t], axis=1).astype(np.float64), w.astype(np.float64)
+        o = self.out
+        np.add(o[0], o[7], out=self.wrench[:, :3])
+        np.add(o[1], o[8], out=self.wrench[:, 3:])
+        return self.wrench.copy(), (o[2] + o[9]).astype(np.float64)
 
     def damping(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Of the last :meth:`compute` (zero unless built with ``implicit``): per root
         body the damping of its world translations (nbody, 3) N s/m and of its rotations about
         its own axes (nbody, 3) N m s; per body the damping about its hinge axis (nbody,) N m s."""
-        lin, ang, hinge = self.out[3:]
+        lin, ang, hinge = self.out[3:6]
         return lin.astype(np.float64), ang.astype(np.float64), hinge.astype(np.float64)
+
+    def jacobian_blocks(self) -> np.ndarray:
+        """Of the last :meth:`compute` (zero unless built with :data:`MODE_FULL`): per body the
+        blocks ``sum K, -K S, S K, -S K S`` (nbody, 4, 3, 3) of the derivative of its wrench
+        (force N, moment about its COM N m; world) with respect to its twist (COM velocity m/s,
+        angular velocity rad/s; world), see :func:`graindrill.rft.stress.wrench_kernel`."""
+        return self.out[6]
 
 
 class RftGrainEffect(Effect):
@@ -238,13 +274,19 @@ class RftGrainEffect(Effect):
         self.zeta, self.lam, self.lift, cal = resolved_parameters(cfg)
         self.calibration_bed = cal.get("bed")
         m = sim.model
-        el = machine_elements(scene.machine, sim.body_ids, cfg.mesh_segments)
+        el = machine_elements(scene.machine, sim.body_ids, cfg.mesh_segments, cfg.element_edge)
         self.n_elements = len(el.area)
         self.com_local = m.body_ipos.copy()
         self.root = m.body_rootid.copy()
         self._place_machine(sim, el)
+        self.mode = step_mode(cfg, scene.physics.backend, implicit_integrator(m))
+        d = sim.data
         self.kernel = RftWrench(el, m.nbody, scene.physics.device, cfg.surface, self.zeta, self.lam, cfg.v_eps, cfg.lead_width,
-                                 self.lift, m.body_rootid, shear_per_depth(cfg), hinge_axes(m), cfg.implicit)
+                                 self.lift, m.body_rootid, shear_per_depth(cfg), hinge_axes(m), self.mode,
+                                 cfg.jacobian_speed if self.mode == MODE_FULL else math.inf,
+                                 sources=dict(xpos=d.xpos, xmat=d.xmat, cvel=d.cvel, subtree_com=d.subtree_com, xipos=d.xipos))
+        self.full_step = FullImplicitStep(m, np.unique(el.body)) if self.mode == MODE_FULL else None
+        self.kernel.multirate = self.mode == MODE_FULL and cfg.fast_every > 1
         self.base_damping = m.dof_damping.copy()
         self.free = [(int(m.jnt_bodyid[j]), int(m.jnt_dofadr[j])) for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
         hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
@@ -253,6 +295,7 @@ class RftGrainEffect(Effect):
         self.wrench = np.zeros((m.nbody, 6))
         self.wetted = np.zeros(m.nbody)
         self.grain_seconds = 0.0
+        self.n_steps = 0
         self.columns = ("grain_force_axial", "grain_wetted_area", *[f"{r}_grain_torque" for r in ROTOR_NAMES])
 
     def _place_machine(self, sim: Any, el: Elements) -> None:
@@ -274,15 +317,23 @@ class RftGrainEffect(Effect):
     def before_step(self, sim: Any) -> None:
         t0 = time.perf_counter()
         d = sim.backend.sync_kinematics()
-        v, w = body_origin_velocities(d, self.root)
-        com = d.xipos
-        self.wrench, self.wetted = self.kernel.compute(d.xpos, d.xmat, v, w, com)
+        every = self.cfg.fast_every if self.mode == MODE_FULL else 1
+        self.wrench, self.wetted = self.kernel.compute_bound(self.n_steps % every == 0)
+        self.n_steps += 1
         sim.xfrc[:] = self.wrench
         sim.backend.set_xfrc_applied(sim.xfrc)
-        if self.cfg.implicit:
+        if self.full_step is not None:
+            self.full_step.begin(d, self.kernel.jacobian_blocks())
+        elif self.mode == MODE_DIAGONAL:
             c = self.dof_damping()
             sim.backend.set_damping(self.base_damping + c, c * d.qvel)
         self.grain_seconds += time.perf_counter() - t0
+
+    def after_step(self, sim: Any) -> None:
+        if self.full_step is not None:
+            t0 = time.perf_counter()
+            self.full_step.finish(sim.data)
+            self.grain_seconds += time.perf_counter() - t0
 
     def dof_damping(self) -> np.ndarray:
         """Diagonal generalised damping (nv,) of the last RFT evaluation: for a free joint the
@@ -307,6 +358,22 @@ class RftGrainEffect(Effect):
         return {"rft_zeta_pa_per_m": self.zeta, "rft_saturation_length_m": self.lam, "rft_lift_scale": self.lift,
                 "rft_elements": self.n_elements, "rft_calibration_bed": self.calibration_bed, "grain_seconds": self.grain_seconds,
                 "bed_surface_m": self.cfg.surface, "rft_v_eps_mps": self.cfg.v_eps}
+
+
+def step_mode(cfg: RftConfig, backend: str, implicit_model: bool = True) -> int:
+    """The kernel's mode for ``grain.implicit`` / ``grain.jacobian`` on ``physics.backend`` (and a
+    model whose integrator is ``implicit_model``: implicitfast or implicit)."""
+    if not cfg.implicit:
+        return MODE_EXPLICIT
+    if cfg.jacobian == "diagonal":
+        return MODE_DIAGONAL
+    if backend != "mujoco_c":
+        raise InputError("grain.jacobian", cfg.jacobian, f"'diagonal' with physics.backend = '{backend}' (the full-Jacobian step "
+                                                         "corrects MuJoCo C's step on the host; with 'diagonal' use a 0.5 ms step)")
+    if not implicit_model:
+        raise InputError("grain.jacobian", cfg.jacobian, "'diagonal' for a model whose integrator is not implicitfast or implicit "
+                                                         "(the full-Jacobian step reads MuJoCo's qDeriv)")
+    return MODE_FULL
 
 
 def hinge_axes(m: mujoco.MjModel) -> np.ndarray:

@@ -123,16 +123,16 @@ def rft_traction(n: wp.vec3, v: wp.vec3, depth: float, zeta: float, lam: float, 
     ``depth`` m below the free surface (see the module docstring; ``shear``: wall-friction
     stress per depth of a face sliding along itself, Pa/m)."""
     zero = wp.vec3(0.0, 0.0, 0.0)
-    ze = effective_depth(depth, lam)
     speed = wp.length(v)
-    if ze <= 0.0 or speed <= 1.0e-12:
+    if depth <= 0.0 or speed <= 1.0e-12:
         return zero
     vh = v / speed
     x = wp.dot(n, vh)
     lead_w = wp.clamp(x / lead, 0.0, 1.0)
     slide_w = 1.0 - wp.min(wp.abs(x) / lead, 1.0)
     if lead_w <= 0.0 and slide_w <= 0.0:
-        return zero
+        return zero  # trailing: before the saturation's exp, the costliest call
+    ze = effective_depth(depth, lam)
     ez = wp.vec3(0.0, 0.0, 1.0)
     hor = wp.vec3(vh[0], vh[1], 0.0)
     hl = wp.length(hor)
@@ -187,69 +187,143 @@ def traction_kernel(n: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), dept
     out[i] = rft_traction(n[i], v[i], depth[i], zeta, lam, v_eps, lead, lift, shear)
 
 
+#: ``wrench_kernel`` modes: no velocity derivative; the old diagonal damping sums; the full
+#: per-body 6x6 blocks of ``d(wrench)/d(twist)``
+MODE_EXPLICIT = 0
+MODE_DIAGONAL = 1
+MODE_FULL = 2
+#: forward-difference step of :func:`traction_jacobian`, in units of ``v_eps``
+FD_STEP = 1.0e-3
+
+
+@wp.func
+def traction_jacobian(n: wp.vec3, v: wp.vec3, t: wp.vec3, depth: float, zeta: float, lam: float, v_eps: float,
+                      lead: float, lift: float, shear: float, fd_step: float) -> wp.mat33:
+    """``d traction / d v`` (Pa s/m, world; column k: along world axis k) of :func:`rft_traction`
+    at ``v`` (where it is ``t``), by forward differences of ``fd_step`` (m/s): exact for the
+    linear low-speed part, a secant over ``fd_step`` across the kinks of the leading share."""
+    c0 = (rft_traction(n, v + wp.vec3(fd_step, 0.0, 0.0), depth, zeta, lam, v_eps, lead, lift, shear) - t) / fd_step
+    c1 = (rft_traction(n, v + wp.vec3(0.0, fd_step, 0.0), depth, zeta, lam, v_eps, lead, lift, shear) - t) / fd_step
+    c2 = (rft_traction(n, v + wp.vec3(0.0, 0.0, fd_step), depth, zeta, lam, v_eps, lead, lift, shear) - t) / fd_step
+    return wp.matrix_from_cols(c0, c1, c2)
+
+
 @wp.kernel
 def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.vec3), area: wp.array(dtype=float),
-                  body: wp.array(dtype=wp.int32), xpos: wp.array(dtype=wp.vec3), rot: wp.array(dtype=wp.mat33),
-                  vel: wp.array(dtype=wp.vec3), omega: wp.array(dtype=wp.vec3), com: wp.array(dtype=wp.vec3),
-                  root: wp.array(dtype=wp.int32), hinge: wp.array(dtype=wp.vec3), surface: float, zeta: float, lam: float,
-                  v_eps: float, lead: float, lift: float, shear: float, implicit: int,
+                  body: wp.array(dtype=wp.int32), xpos: wp.array(dtype=wp.vec3d), rot: wp.array(dtype=wp.mat33d),
+                  cvel: wp.array(dtype=wp.spatial_vectord), vref: wp.array(dtype=wp.vec3d), ref: wp.array(dtype=wp.int32),
+                  com: wp.array(dtype=wp.vec3d), root: wp.array(dtype=wp.int32), hinge: wp.array(dtype=wp.vec3),
+                  surface: float, zeta: float, lam: float, v_eps: float, lead: float, lift: float, shear: float, mode: int,
+                  fd_step: float, jac_speed: float, all_elements: int, slow: wp.array(dtype=wp.int32), index: wp.array(dtype=wp.int32),
+                  count: wp.array(dtype=wp.int32), chunk: int,
                   force: wp.array(dtype=wp.vec3), torque: wp.array(dtype=wp.vec3), wetted: wp.array(dtype=float),
-                  damp_lin: wp.array(dtype=wp.vec3), damp_ang: wp.array(dtype=wp.vec3), damp_hinge: wp.array(dtype=float)):
+                  damp_lin: wp.array(dtype=wp.vec3), damp_ang: wp.array(dtype=wp.vec3), damp_hinge: wp.array(dtype=float),
+                  blocks: wp.array2d(dtype=wp.mat33), force_fast: wp.array(dtype=wp.vec3),
+                  torque_fast: wp.array(dtype=wp.vec3), wetted_fast: wp.array(dtype=float)):
     """Per element (body-frame centroid, normal; area m^2; MuJoCo body id): world pose from the
-    body's ``xpos``, ``rot``; velocity ``vel + omega x (c - xpos)`` (``vel``: body origin, world);
+    body's ``xpos``, ``rot`` (float64, MuJoCo's ``xpos``, ``xmat``); velocity
+    ``vb + omega x (c - xpos)`` with ``omega``, ``vl`` = ``cvel[body]`` (angular, linear: MuJoCo's
+    ``cvel``, the linear part at ``vref[ref[body]]``) and ``vb = vl + omega x (xpos - vref[ref])``;
     RFT force into ``force[body]``, its moment about ``com[body]`` (world) into ``torque[body]``
     and the loaded area into ``wetted[body]``.
 
-    With ``implicit`` (see :mod:`graindrill.rft.effect`) each loaded element also gives the
-    size of ``df/dv`` (N s/m): across its velocity ``k_c = |f| / |v|`` (the stress turns with
-    the velocity), along it ``k_a = k_c`` below ``v_eps`` (viscous) and 0 above it (rate
-    independent), i.e. ``K = k_a vh vh^T + k_c (I - vh vh^T)``; then for each dof direction
-    ``u`` of the element's velocity (``du/dqdot``) the damping ``u^T K u`` goes to: the root
-    body's three world translations (``damp_lin[root]``), the root body's three rotations
-    about its own axes (``damp_ang[root]``, ``u = e x r``, ``r`` from the root's origin), and
-    the element's own body's hinge (``damp_hinge[body]``, axis ``hinge[body]`` in the body
-    frame, zero: none)."""
-    e = wp.tid()
-    b = body[e]
-    R = rot[b]
-    c = xpos[b] + R * centroid[e]
-    n = R * normal[e]
-    v = vel[b] + wp.cross(omega[b], c - xpos[b])
-    t = rft_traction(n, v, surface - c[2], zeta, lam, v_eps, lead, lift, shear)
-    f = t * area[e]
-    fl = wp.length(f)
-    if fl > 0.0:
-        wp.atomic_add(force, b, f)
-        wp.atomic_add(torque, b, wp.cross(c - com[b], f))
-        wp.atomic_add(wetted, b, area[e])
-        if implicit != 0:
-            speed = wp.length(v)
-            vh = v / speed
-            kc = fl / speed
-            ka = float(0.0)
-            if speed < v_eps:
-                ka = kc
-            dk = ka - kc
-            rb = root[b]
-            Rr = rot[rb]
-            # the root's free dofs: isotropic (k_c along v too), so a Coulomb-like stress that
-            # flips with the direction of a slow velocity is damped, not chattered
-            ki = fl / wp.max(speed, v_eps)
-            wp.atomic_add(damp_lin, rb, wp.vec3(ki, ki, ki))
-            rr = c - xpos[rb]
-            r2 = wp.dot(rr, rr)
-            ang = wp.vec3(0.0, 0.0, 0.0)
-            for k in range(3):
-                ek = wp.vec3(Rr[0, k], Rr[1, k], Rr[2, k])
-                ang[k] = ki * (r2 - wp.dot(rr, ek) * wp.dot(rr, ek))
-            wp.atomic_add(damp_ang, rb, ang)
-            h = hinge[b]
-            if wp.dot(h, h) > 0.0:
-                a = R * h
-                ro = c - xpos[b]
-                ra = wp.dot(ro, a)
-                av = wp.dot(a, wp.cross(ro, vh))
-                wp.atomic_add(damp_hinge, b, kc * (wp.dot(ro, ro) - ra * ra) + dk * av * av)
+    Thread ``i`` takes the elements ``index[i chunk ... (i + 1) chunk)`` below ``count[0]``
+    (on the CPU a thread per element would copy the kernel's arguments once per element).
+
+    Slow and fast elements (multirate): with ``all_elements`` (``index`` then lists every
+    element) each element is marked ``slow[e] = |v| < jac_speed``, and a fast one's wrench goes
+    to ``force_fast``, ``torque_fast``, ``wetted_fast`` instead. Without, ``index`` lists the
+    elements marked slow (the caller holds the fast wrench of the last evaluation of all).
+
+    ``mode`` :data:`MODE_FULL`: each submerged slow element (``|v| < jac_speed``, m/s; loaded or
+    not: at rest the stress is zero, its derivative is not) adds its
+    force Jacobian ``K = df/dv`` (N s/m, :func:`traction_jacobian` times the area) to its
+    body's 6x6 derivative of ``(force, moment about com)`` with respect to the body's twist
+    ``(v_com, omega)`` (world), as four 3x3 blocks ``blocks[body, 0..3] = sum K, -K S, S K,
+    -S K S`` with ``S = skew(c - com)`` (the element's velocity is ``v_com - S omega``, its
+    moment ``S f``). Faster elements (the turning blades) are rate-independent and stiff only
+    across their velocity, ``|f| / |v|``: left out.
+
+    ``mode`` :data:`MODE_DIAGONAL` (the step with MuJoCo's diagonal joint damping, see
+    :mod:`graindrill.rft.effect`): each loaded element gives the size of ``df/dv`` (N s/m):
+    across its velocity ``k_c = |f| / |v|`` (the stress turns with the velocity), along it
+    ``k_a = k_c`` below ``v_eps`` (viscous) and 0 above it (rate independent), i.e.
+    ``K = k_a vh vh^T + k_c (I - vh vh^T)``; then for each dof direction ``u`` of the element's
+    velocity (``du/dqdot``) the damping ``u^T K u`` goes to: the root body's three world
+    translations (``damp_lin[root]``), the root body's three rotations about its own axes
+    (``damp_ang[root]``, ``u = e x r``, ``r`` from the root's origin), and the element's own
+    body's hinge (``damp_hinge[body]``, axis ``hinge[body]`` in the body frame, zero: none)."""
+    i = wp.tid()
+    q0 = i * chunk
+    q1 = wp.min(q0 + chunk, count[0])
+    for q in range(q0, q1):
+        e = index[q]
+        b = body[e]
+        R = wp.mat33(rot[b])
+        xb = wp.vec3(xpos[b])
+        c = xb + R * centroid[e]
+        n = R * normal[e]
+        w = wp.vec3(wp.spatial_top(cvel[b]))
+        vb = wp.vec3(wp.spatial_bottom(cvel[b])) + wp.cross(w, xb - wp.vec3(vref[ref[b]]))
+        v = vb + wp.cross(w, c - xb)
+        depth = surface - c[2]
+        is_slow = int(1)
+        if all_elements != 0:
+            if wp.length(v) >= jac_speed:
+                is_slow = 0
+            slow[e] = is_slow
+        t = rft_traction(n, v, depth, zeta, lam, v_eps, lead, lift, shear)
+        f = t * area[e]
+        fl = wp.length(f)
+        if fl > 0.0 and is_slow == 0:
+            rc = c - wp.vec3(com[b])
+            wp.atomic_add(force_fast, b, f)
+            wp.atomic_add(torque_fast, b, wp.cross(rc, f))
+            wp.atomic_add(wetted_fast, b, area[e])
+        elif is_slow != 0:
+            rc = c - wp.vec3(com[b])
+            if fl > 0.0:
+                wp.atomic_add(force, b, f)
+                wp.atomic_add(torque, b, wp.cross(rc, f))
+                wp.atomic_add(wetted, b, area[e])
+            if mode == MODE_FULL:
+                # also where the stress is zero (at rest, trailing): its derivative need not be
+                if depth > 0.0 and wp.length(v) < jac_speed:
+                    K = traction_jacobian(n, v, t, depth, zeta, lam, v_eps, lead, lift, shear, fd_step) * area[e]
+                    S = wp.skew(rc)
+                    KS = K * S
+                    wp.atomic_add(blocks, b, 0, K)
+                    wp.atomic_add(blocks, b, 1, -KS)
+                    wp.atomic_add(blocks, b, 2, S * K)
+                    wp.atomic_add(blocks, b, 3, -(S * KS))
+            elif mode == MODE_DIAGONAL and fl > 0.0:
+                speed = wp.length(v)
+                vh = v / speed
+                kc = fl / speed
+                ka = float(0.0)
+                if speed < v_eps:
+                    ka = kc
+                dk = ka - kc
+                rb = root[b]
+                Rr = wp.mat33(rot[rb])
+                # the root's free dofs: isotropic (k_c along v too), so a Coulomb-like stress that
+                # flips with the direction of a slow velocity is damped, not chattered
+                ki = fl / wp.max(speed, v_eps)
+                wp.atomic_add(damp_lin, rb, wp.vec3(ki, ki, ki))
+                rr = c - wp.vec3(xpos[rb])
+                r2 = wp.dot(rr, rr)
+                ang = wp.vec3(0.0, 0.0, 0.0)
+                for k in range(3):
+                    ek = wp.vec3(Rr[0, k], Rr[1, k], Rr[2, k])
+                    ang[k] = ki * (r2 - wp.dot(rr, ek) * wp.dot(rr, ek))
+                wp.atomic_add(damp_ang, rb, ang)
+                h = hinge[b]
+                if wp.dot(h, h) > 0.0:
+                    a = R * h
+                    ro = c - xb
+                    ra = wp.dot(ro, a)
+                    av = wp.dot(a, wp.cross(ro, vh))
+                    wp.atomic_add(damp_hinge, b, kc * (wp.dot(ro, ro) - ra * ra) + dk * av * av)
 
 
 def alphas(beta: np.ndarray, gamma: np.ndarray, device: str = "cpu") -> np.ndarray:
