@@ -48,7 +48,7 @@ def test_drill_scripted_beats_random():
 
 
 def test_steer_scripted_beats_random():
-    env = steer.make(time_limit=0.3, scene_overrides=BED, turn_deg=(8.0, 10.0), **COMMON)
+    env = steer.make(time_limit=0.4, scene_overrides=BED, turn_deg=(8.0, 10.0), **COMMON)
     s, r = returns(env, steer.scripted_action)
     print(f"steer: scripted {s:.2f}, random {r:.2f} (of 30)")
     assert s > 2.0 * r and s > 1.0

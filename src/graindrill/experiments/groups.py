@@ -126,11 +126,10 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
-    # a 4 ms step (default_rft's old default) is not converged for these runs (g3: 0.0112 m/s at 4 ms, 0.0123 at 1 ms,
-    # 0.01973 at 0.5 ms, 0.01974 at 0.25 and 0.125 ms), so the preset steps at 0.5 ms.
+    # default_rft's 3 ms full-Jacobian implicit step: +3.2 % in advance at 300 rpm, +1.8 % at 180 rpm against 0.25 ms
+    # (docs/rft.md); the old diagonal implicit step needed 0.5 ms (g3 at 4 ms: 0.0112 m/s against 0.0197 converged).
     "rft": Preset("rft", "default_rft", "resistive-force grain model calibrated on the coarse DEM (docs/rft.md), "
-                  "MuJoCo step 0.5 ms (converged, as scenes/default_rft.toml now is; 4 ms is not); seconds per group on a CPU",
-                  (("physics.timestep", 5e-4),)),
+                  "default_rft's 3 ms full-Jacobian implicit step; about a second per group on a CPU"),
     "dem": Preset("dem", "default", "DEM at the default scene's coarse CPU resolution: 30 mm grain, "
                   "shear modulus x 0.01, 0.5 m cylinder; 3-6 min per group on 2 CPU cores"),
     "reference": Preset("reference", "reference", "DEM at the paper's resolution: 6 mm grain, full shear modulus, "
