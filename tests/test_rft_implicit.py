@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from graindrill.errors import InputError
-from graindrill.rft.effect import Elements, RftWrench
+from graindrill.rft.effect import MAX_FULL_TIMESTEP, Elements, RftWrench
 from graindrill.rft.stress import FD_STEP, MODE_FULL
 
 
@@ -48,7 +48,7 @@ def test_full_jacobian_matches_finite_differences(tmp_path, monkeypatch):
     monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
     from graindrill.simulation import Simulation
 
-    sim = Simulation(short_scene(3e-3, ["grain.jacobian_speed=1000"]))
+    sim = Simulation(short_scene(2e-3))
     for _ in range(60):
         sim.step()
     eff = sim.effects[0]
@@ -82,16 +82,16 @@ def test_full_jacobian_matches_finite_differences(tmp_path, monkeypatch):
 
 
 def test_full_step_converges_and_the_servos_saturate_implicitly(tmp_path, monkeypatch):
-    """Displacement and screw torque of a 3 ms full-Jacobian step within 7 % and 2 % of a 0.25 ms
+    """Displacement and screw torque of a 2 ms full-Jacobian step within 5 % and 2 % of a 0.25 ms
     one, itself within 3 % of an explicit 0.125 ms step (an independent reference). The unloaded
-    conveyor (light, torque-limited) holds its target at 3 ms; with MuJoCo's own step (its
+    conveyor (light, torque-limited) holds its target at 2 ms; with MuJoCo's own step (its
     clamped servo explicit, the diagonal RFT damping) it chatters by tens of rad/s."""
     monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
     from graindrill.outputs import read_timeseries
     from graindrill.simulation import Simulation
 
     runs = {}
-    for name, dt, extra in (("fine", 2.5e-4, []), ("coarse", 3e-3, []), ("explicit", 1.25e-4, ["grain.implicit=false"]),
+    for name, dt, extra in (("fine", 2.5e-4, []), ("coarse", 2e-3, []), ("explicit", 1.25e-4, ["grain.implicit=false"]),
                             ("diagonal", 3e-3, ['grain.jacobian="diagonal"'])):
         s = Simulation(short_scene(dt, extra)).run(tmp_path / name, progress=False)
         ts = {k: np.asarray(v) for k, v in read_timeseries(tmp_path / name / "timeseries.csv").items()}
@@ -101,7 +101,7 @@ def test_full_step_converges_and_the_servos_saturate_implicitly(tmp_path, monkey
     print({k: (v["disp"], v["torque"]) for k, v in runs.items()})
     fine = runs["fine"]
     assert fine["disp"] > 0.005 and fine["torque"] > 1.0
-    assert abs(runs["coarse"]["disp"] / fine["disp"] - 1) < 0.07  # 4.7 % here (the start-up weighs more than in 3.27 s: 3.2 %)
+    assert abs(runs["coarse"]["disp"] / fine["disp"] - 1) < 0.05
     assert abs(runs["coarse"]["torque"] / fine["torque"] - 1) < 0.02
     assert abs(runs["explicit"]["disp"] / fine["disp"] - 1) < 0.03
     target = 420.0
@@ -112,13 +112,13 @@ def test_full_step_converges_and_the_servos_saturate_implicitly(tmp_path, monkey
 
 def test_start_from_rest_is_stable_at_large_steps(tmp_path, monkeypatch):
     """The machine released at rest in the pile: the elements' Jacobian is taken where their
-    stress is still zero, so even a 4 ms step (free fall would reach twice v_eps in one step)
-    settles it: it creeps, it does not tip."""
+    stress is still zero, so even the largest step allowed (free fall would pass v_eps in one
+    step) settles it: it creeps, it does not tip."""
     monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
     from graindrill.kinematics import heading_pitch
     from graindrill.simulation import Simulation
 
-    sim = Simulation(short_scene(4e-3, ["rotors.screws.start=1", "rotors.conveyor.start=1"]))
+    sim = Simulation(short_scene(MAX_FULL_TIMESTEP, ["rotors.screws.start=1", "rotors.conveyor.start=1"]))
     top = 0.0
     for _ in range(60):
         sim.step()
@@ -131,5 +131,37 @@ def test_full_jacobian_needs_mujoco_c():
     from graindrill.simulation import Simulation
 
     with pytest.raises(InputError) as e:
-        Simulation(short_scene(3e-3, ['physics.backend="mujoco_warp"']))
+        Simulation(short_scene(2e-3, ['physics.backend="mujoco_warp"']))
     assert "grain.jacobian" in str(e.value) and "diagonal" in str(e.value)
+
+
+def test_steps_beyond_the_stable_limit_are_refused():
+    """From 2.5 ms on the full step oscillates (docs/rft.md): a larger ``physics.timestep`` is an
+    InputError naming it and the allowed range, before anything runs."""
+    from graindrill.simulation import Simulation
+
+    with pytest.raises(InputError) as e:
+        Simulation(short_scene(2.5e-3))
+    assert e.value.field == "physics.timestep" and f"(0, {MAX_FULL_TIMESTEP:g}]" in str(e.value)
+
+
+@pytest.mark.parametrize("experiment, group", [("single-factor", "g1"), ("single-factor", "g7"), ("steering", "s1")])
+def test_default_step_agrees_with_a_fine_step_in_hard_cases(tmp_path, monkeypatch, experiment, group):
+    """The default step against 0.5 ms on the cases that broke coarser steps (short runs, 0.73 s
+    driven): g1 (8 mm blades, 25 deg helix: the blades left out of the Jacobian made the shell
+    oscillate sideways at 2 ms, -15 % speed), g7 (1.02 m deep: backwards at 3 ms), s1 (240/60 rpm
+    steering: -29 deg instead of -0.5 at 3 ms). Mean speed within 3 %, steering angle within 0.1 deg."""
+    monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
+    from graindrill.experiments.runner import run_experiment
+    from graindrill.scene import load_scene
+
+    default = load_scene("default_rft").physics.timestep
+    out = {}
+    for dt in (5e-4, default):
+        res = run_experiment(experiment, "rft", [f"physics.timestep={dt}", "duration=1.0"], tmp_path / str(dt), [group],
+                             False, False, progress=False)
+        g = res["groups"][0]
+        out[dt] = (g["summary"]["mean_speed_mps"], g["metrics"]["steering_angle_end_deg"])
+    (v0, a0), (v1, a1) = out[5e-4], out[default]
+    assert v0 > 0.005
+    assert abs(v1 / v0 - 1) < 0.03 and abs(a1 - a0) < 0.1, out

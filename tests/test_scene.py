@@ -145,7 +145,7 @@ def test_preset_overlays_scene_then_set_wins():
     from graindrill.scene import load_scene
 
     s = load_scene("default", ['preset="fast"'])
-    assert s.preset == "fast" and s.effects.grain == "rft" and s.physics.timestep == 3e-3
+    assert s.preset == "fast" and s.effects.grain == "rft" and s.physics.timestep == 2e-3
     assert s.grain == {"surface": 0.95, "bin_width": 0.5}  # the DEM bed's fill height and width
     assert load_scene("default", ['preset="fast"', "physics.timestep=1e-3"]).physics.timestep == 1e-3
     for name in ("balanced", "accurate"):

@@ -79,7 +79,7 @@ def test_grain_wrench_refreshed_every_substep():
     grain.before_step = lambda sim: (calls.append(sim.steps), original(sim))
     env.step(np.full(5, 300 * RPM))
     n = round(0.01 / env.physics.timestep())
-    assert len(calls) == n == 4 and calls == list(range(calls[0], calls[0] + n))  # 0.01 s control step, 2.5 ms RFT step
+    assert len(calls) == n == 5 and calls == list(range(calls[0], calls[0] + n))  # 0.01 s control step, 2 ms RFT step
     assert np.linalg.norm(env.physics.grain_wrench()[:3]) > 10.0  # the pile carries the machine's weight
 
 

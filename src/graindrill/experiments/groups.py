@@ -126,10 +126,10 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
-    # default_rft's 3 ms full-Jacobian implicit step: +3.2 % in advance at 300 rpm, +1.8 % at 180 rpm against 0.25 ms
-    # (docs/rft.md); the old diagonal implicit step needed 0.5 ms (g3 at 4 ms: 0.0112 m/s against 0.0197 converged).
+    # default_rft's 2 ms full-Jacobian implicit step: every group's speed within 2.2 % of 0.25 ms, the largest
+    # stable step (docs/rft.md; from 2.5 ms on g1 and g5 oscillate); the old diagonal implicit step needed 0.5 ms.
     "rft": Preset("rft", "default_rft", "resistive-force grain model calibrated on the coarse DEM (docs/rft.md), "
-                  "default_rft's 3 ms full-Jacobian implicit step; about a second per group on a CPU"),
+                  "default_rft's 2 ms full-Jacobian implicit step; about a second per group on a CPU"),
     "dem": Preset("dem", "default", "DEM at the default scene's coarse CPU resolution: 30 mm grain, "
                   "shear modulus x 0.01, 0.5 m cylinder; 3-6 min per group on 2 CPU cores"),
     "reference": Preset("reference", "reference", "DEM at the paper's resolution: 6 mm grain, full shear modulus, "

@@ -49,6 +49,10 @@ from graindrill.rft.stress import FD_STEP, MODE_DIAGONAL, MODE_EXPLICIT, MODE_FU
 CALIBRATION_FILE = "rft_calibration.json"
 #: elements per kernel thread on the CPU (one per thread on CUDA)
 CPU_CHUNK = 256
+#: largest MuJoCo step (s) of the full-Jacobian step: clean in every case measured at 2 ms; at 2.5 ms a
+#: two-step oscillation sets in (groups g1, g5), at 3 ms it takes over (g1 70 % fast; docs/rft.md).
+#: ``physics.timestep`` beyond it is refused
+MAX_FULL_TIMESTEP = 2e-3
 __all__ = ["Elements", "RftConfig", "RftGrainEffect", "RftWrench", "machine_elements", "outer_pile_mask", "triangles"]
 
 
@@ -76,11 +80,13 @@ class RftConfig:
                                 doc="bulk density of the pile (spec soybean 1200 kg/m3 at 0.6 packing) for the wall friction")
     implicit: bool = param(True, doc="linearly implicit RFT step (False: explicit; the result then depends on the step, "
                                      "see docs/rft.md)")
-    jacobian_speed: float = param(0.2, unit="m/s", lo=0.0, hi=1e3,
-                                  doc="elements slower than this give their force Jacobian to the full-Jacobian step")
+    jacobian_speed: float | None = param(None, unit="m/s", lo=0.0, hi=1e3,
+                                         doc="elements slower than this give their force Jacobian to the full-Jacobian "
+                                             "step; None: every element (the turning blades too: without them the step "
+                                             "is unstable from 2 ms on, docs/rft.md)")
     fast_every: int = param(1, lo=1, hi=64,
                             doc="elements at least jacobian_speed fast (the turning blades and drums) are evaluated every "
-                                "this many steps, their wrench held in between (the full-Jacobian step only)")
+                                "this many steps, their wrench held in between (the full-Jacobian step with a jacobian_speed only)")
     jacobian: str = param("full", choices=("full", "diagonal"),
                           doc="implicit step with the full generalised Jacobian of the RFT force and the motors' saturating "
                               "servos (MuJoCo C only), or with its diagonal as MuJoCo joint damping (any backend; needs a "
@@ -279,11 +285,11 @@ class RftGrainEffect(Effect):
         self.com_local = m.body_ipos.copy()
         self.root = m.body_rootid.copy()
         self._place_machine(sim, el)
-        self.mode = step_mode(cfg, scene.physics.backend, implicit_integrator(m))
+        self.mode = step_mode(cfg, scene.physics.backend, implicit_integrator(m), float(m.opt.timestep))
         d = sim.data
         self.kernel = RftWrench(el, m.nbody, scene.physics.device, cfg.surface, self.zeta, self.lam, cfg.v_eps, cfg.lead_width,
                                  self.lift, m.body_rootid, shear_per_depth(cfg), hinge_axes(m), self.mode,
-                                 cfg.jacobian_speed if self.mode == MODE_FULL else math.inf,
+                                 jacobian_speed(cfg) if self.mode == MODE_FULL else math.inf,
                                  sources=dict(xpos=d.xpos, xmat=d.xmat, cvel=d.cvel, subtree_com=d.subtree_com, xipos=d.xipos))
         self.full_step = FullImplicitStep(m, np.unique(el.body)) if self.mode == MODE_FULL else None
         self.kernel.multirate = self.mode == MODE_FULL and cfg.fast_every > 1
@@ -360,9 +366,15 @@ class RftGrainEffect(Effect):
                 "bed_surface_m": self.cfg.surface, "rft_v_eps_mps": self.cfg.v_eps}
 
 
-def step_mode(cfg: RftConfig, backend: str, implicit_model: bool = True) -> int:
+def jacobian_speed(cfg: RftConfig) -> float:
+    """Speed below which an element gives its Jacobian (m/s; ``grain.jacobian_speed``, None: all)."""
+    return math.inf if cfg.jacobian_speed is None else float(cfg.jacobian_speed)
+
+
+def step_mode(cfg: RftConfig, backend: str, implicit_model: bool = True, timestep: float | None = None) -> int:
     """The kernel's mode for ``grain.implicit`` / ``grain.jacobian`` on ``physics.backend`` (and a
-    model whose integrator is ``implicit_model``: implicitfast or implicit)."""
+    model whose integrator is ``implicit_model``: implicitfast or implicit). The full step
+    refuses a ``timestep`` (s) above :data:`MAX_FULL_TIMESTEP`."""
     if not cfg.implicit:
         return MODE_EXPLICIT
     if cfg.jacobian == "diagonal":
@@ -373,6 +385,10 @@ def step_mode(cfg: RftConfig, backend: str, implicit_model: bool = True) -> int:
     if not implicit_model:
         raise InputError("grain.jacobian", cfg.jacobian, "'diagonal' for a model whose integrator is not implicitfast or implicit "
                                                          "(the full-Jacobian step reads MuJoCo's qDeriv)")
+    if timestep is not None and timestep > MAX_FULL_TIMESTEP * (1.0 + 1e-9):
+        raise InputError("physics.timestep", timestep,
+                         f"(0, {MAX_FULL_TIMESTEP:g}] s with grain = 'rft' and grain.jacobian = 'full' (its stable range: from "
+                         "2.5e-3 on the step oscillates, docs/rft.md)")
     return MODE_FULL
 
 

@@ -122,17 +122,26 @@ def rft_traction(n: wp.vec3, v: wp.vec3, depth: float, zeta: float, lam: float, 
     """Traction (Pa, world) on an element with outward normal ``n`` moving at ``v`` (m/s),
     ``depth`` m below the free surface (see the module docstring; ``shear``: wall-friction
     stress per depth of a face sliding along itself, Pa/m)."""
+    if depth <= 0.0:
+        return wp.vec3(0.0, 0.0, 0.0)
+    return traction_at(n, v, effective_depth(depth, lam), zeta, v_eps, lead, lift, shear)
+
+
+@wp.func
+def traction_at(n: wp.vec3, v: wp.vec3, ze: float, zeta: float, v_eps: float, lead: float, lift: float,
+                shear: float) -> wp.vec3:
+    """:func:`rft_traction` of a submerged element at the saturated depth ``ze`` (m, > 0; the
+    exp of :func:`effective_depth` taken once per element, not per finite difference)."""
     zero = wp.vec3(0.0, 0.0, 0.0)
     speed = wp.length(v)
-    if depth <= 0.0 or speed <= 1.0e-12:
+    if speed <= 1.0e-12:
         return zero
     vh = v / speed
     x = wp.dot(n, vh)
     lead_w = wp.clamp(x / lead, 0.0, 1.0)
     slide_w = 1.0 - wp.min(wp.abs(x) / lead, 1.0)
     if lead_w <= 0.0 and slide_w <= 0.0:
-        return zero  # trailing: before the saturation's exp, the costliest call
-    ze = effective_depth(depth, lam)
+        return zero  # trailing
     ez = wp.vec3(0.0, 0.0, 1.0)
     hor = wp.vec3(vh[0], vh[1], 0.0)
     hl = wp.length(hor)
@@ -197,15 +206,26 @@ FD_STEP = 1.0e-3
 
 
 @wp.func
-def traction_jacobian(n: wp.vec3, v: wp.vec3, t: wp.vec3, depth: float, zeta: float, lam: float, v_eps: float,
+def traction_jacobian(n: wp.vec3, v: wp.vec3, t: wp.vec3, ze: float, zeta: float, v_eps: float,
                       lead: float, lift: float, shear: float, fd_step: float) -> wp.mat33:
-    """``d traction / d v`` (Pa s/m, world; column k: along world axis k) of :func:`rft_traction`
-    at ``v`` (where it is ``t``), by forward differences of ``fd_step`` (m/s): exact for the
-    linear low-speed part, a secant over ``fd_step`` across the kinks of the leading share."""
-    c0 = (rft_traction(n, v + wp.vec3(fd_step, 0.0, 0.0), depth, zeta, lam, v_eps, lead, lift, shear) - t) / fd_step
-    c1 = (rft_traction(n, v + wp.vec3(0.0, fd_step, 0.0), depth, zeta, lam, v_eps, lead, lift, shear) - t) / fd_step
-    c2 = (rft_traction(n, v + wp.vec3(0.0, 0.0, fd_step), depth, zeta, lam, v_eps, lead, lift, shear) - t) / fd_step
+    """``d traction / d v`` (Pa s/m, world; column k: along world axis k) of :func:`traction_at`
+    at ``v`` (where it is ``t``; saturated depth ``ze``), by forward differences of ``fd_step``
+    (m/s): exact for the linear low-speed part, a secant over ``fd_step`` across the kinks of
+    the leading share. Above ``v_eps`` the traction depends on the direction of ``v`` only
+    (``d t / d v`` maps ``v`` to zero): two differences across ``v``, along unit ``e1``, ``e2``
+    normal to it, give ``K = D1 e1^T + D2 e2^T`` (a third of the evaluations saved)."""
+    c0 = (traction_at(n, v + wp.vec3(fd_step, 0.0, 0.0), ze, zeta, v_eps, lead, lift, shear) - t) / fd_step
+    c1 = (traction_at(n, v + wp.vec3(0.0, fd_step, 0.0), ze, zeta, v_eps, lead, lift, shear) - t) / fd_step
+    c2 = (traction_at(n, v + wp.vec3(0.0, 0.0, fd_step), ze, zeta, v_eps, lead, lift, shear) - t) / fd_step
     return wp.matrix_from_cols(c0, c1, c2)
+
+
+@wp.func
+def trails_beyond(n: wp.vec3, v: wp.vec3, lead: float, fd_step: float) -> bool:
+    """Whether the element trails so far that it and every forward difference of
+    :func:`traction_jacobian` have zero traction: ``n.(v + dv) <= -lead |v + dv|`` for any
+    ``|dv| <= fd_step``, as ``n.v + fd_step <= -lead (|v| + fd_step)``."""
+    return wp.dot(n, v) + fd_step <= -lead * (wp.length(v) + fd_step)
 
 
 @wp.kernel
@@ -272,7 +292,12 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
             if wp.length(v) >= jac_speed:
                 is_slow = 0
             slow[e] = is_slow
-        t = rft_traction(n, v, depth, zeta, lam, v_eps, lead, lift, shear)
+        if depth <= 0.0:
+            continue
+        if trails_beyond(n, v, lead, fd_step):
+            continue  # zero traction and (MODE_FULL) zero Jacobian: nothing to add
+        ze = effective_depth(depth, lam)
+        t = traction_at(n, v, ze, zeta, v_eps, lead, lift, shear)
         f = t * area[e]
         fl = wp.length(f)
         if fl > 0.0 and is_slow == 0:
@@ -288,8 +313,8 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
                 wp.atomic_add(wetted, b, area[e])
             if mode == MODE_FULL:
                 # also where the stress is zero (at rest, trailing): its derivative need not be
-                if depth > 0.0 and wp.length(v) < jac_speed:
-                    K = traction_jacobian(n, v, t, depth, zeta, lam, v_eps, lead, lift, shear, fd_step) * area[e]
+                if wp.length(v) < jac_speed:
+                    K = traction_jacobian(n, v, t, ze, zeta, v_eps, lead, lift, shear, fd_step) * area[e]
                     S = wp.skew(rc)
                     KS = K * S
                     wp.atomic_add(blocks, b, 0, K)
