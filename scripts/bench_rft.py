@@ -35,6 +35,7 @@ CONFIGS = [
     ("full 0.5 ms", 5e-4, []),
     ("full 1 ms", 1e-3, []),
     ("full 2 ms (default, the largest allowed)", 2e-3, []),
+    ("full 2 ms, Jacobian every 3rd step (jacobian_every 3)", 2e-3, ["grain.jacobian_every=3"]),
     ("full 2 ms, blades left out of the Jacobian (jacobian_speed 0.2)", 2e-3, ["grain.jacobian_speed=0.2"]),
     ("diagonal 0.5 ms (the earlier default)", 5e-4, ['grain.jacobian="diagonal"']),
     ("explicit 0.125 ms", 1.25e-4, ["grain.implicit=false"]),

@@ -44,8 +44,8 @@ else:  # pragma: no cover
 
 HERE = Path(__file__).resolve().parent
 SCREWS = ROTOR_NAMES[:4]
-RFT_TIMESTEP = 2e-3  # s: MuJoCo step of the rft tasks (default_rft's: the full-Jacobian implicit step, within 2.2 % in
-#                      advance of 0.25 ms, the largest stable step; divides the 10 ms control step; docs/rft.md)
+RFT_TIMESTEP = 2e-3  # s: MuJoCo step of the rft tasks (default_rft's: the full-Jacobian implicit step, within 2.5 % in
+#                      advance of 0.25 ms, stable to 3 ms; divides the 10 ms control step; docs/rft.md)
 
 
 def scene_for(task: str, grain: str = "dem", grain_diameter: float = 0.03, overrides: Mapping[str, Any] | None = None) -> Scene:

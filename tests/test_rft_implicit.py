@@ -43,8 +43,10 @@ def test_plate_jacobian_is_the_viscous_damper():
 def test_full_jacobian_matches_finite_differences(tmp_path, monkeypatch):
     """On the drilling machine, J = sum_b Jb^T H_b Jb from the kernel's blocks equals finite
     differences of the generalised RFT force over the free joint's translations (the same
-    velocity step as the kernel's: exact up to float32) and, more loosely (a rigid rotation
-    perturbs every element differently, across the leading share's kinks), its rotations."""
+    velocity step as the kernel's: exact up to float32) and, loosely, its rotations (a rigid
+    rotation perturbs every element's velocity along another direction and by another amount
+    than the kernel's secant along the world axes, over 2 mm/s, across the leading share's
+    kinks: same direction and size, not the same numbers)."""
     monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
     from graindrill.simulation import Simulation
 
@@ -78,7 +80,8 @@ def test_full_jacobian_matches_finite_differences(tmp_path, monkeypatch):
     scale = np.abs(fd[:, :6]).max()
     assert scale > 1e3
     np.testing.assert_allclose(J[:, :3], fd[:, :3], atol=2e-3 * scale)
-    assert np.linalg.norm(J[:, 3:6] - fd[:, 3:6]) < 0.15 * np.linalg.norm(fd[:, 3:6])
+    a, b = J[:, 3:6].ravel(), fd[:, 3:6].ravel()
+    assert a @ b > 0.6 * np.linalg.norm(a) * np.linalg.norm(b) and 0.5 < np.linalg.norm(a) / np.linalg.norm(b) < 2.0
 
 
 def test_full_step_converges_and_the_servos_saturate_implicitly(tmp_path, monkeypatch):
@@ -136,21 +139,22 @@ def test_full_jacobian_needs_mujoco_c():
 
 
 def test_steps_beyond_the_stable_limit_are_refused():
-    """From 2.5 ms on the full step oscillates (docs/rft.md): a larger ``physics.timestep`` is an
-    InputError naming it and the allowed range, before anything runs."""
+    """Above 2.5 ms (stable to 3 ms in every case measured, oscillating at 4 ms; docs/rft.md) a
+    ``physics.timestep`` is an InputError naming it and the allowed range, before anything runs."""
     from graindrill.simulation import Simulation
 
     with pytest.raises(InputError) as e:
-        Simulation(short_scene(2.5e-3))
+        Simulation(short_scene(3e-3))
     assert e.value.field == "physics.timestep" and f"(0, {MAX_FULL_TIMESTEP:g}]" in str(e.value)
 
 
 @pytest.mark.parametrize("experiment, group", [("single-factor", "g1"), ("single-factor", "g7"), ("steering", "s1")])
 def test_default_step_agrees_with_a_fine_step_in_hard_cases(tmp_path, monkeypatch, experiment, group):
     """The default step against 0.5 ms on the cases that broke coarser steps (short runs, 0.73 s
-    driven): g1 (8 mm blades, 25 deg helix: the blades left out of the Jacobian made the shell
-    oscillate sideways at 2 ms, -15 % speed), g7 (1.02 m deep: backwards at 3 ms), s1 (240/60 rpm
-    steering: -29 deg instead of -0.5 at 3 ms). Mean speed within 3 %, steering angle within 0.1 deg."""
+    driven): g1 (8 mm blades, 25 deg helix: with the blades left out of the Jacobian, or with a
+    tangent Jacobian, the shell locked into a two-step sideways oscillation at 2 ms: -15 % or +18 %
+    speed), g7 (1.02 m deep: backwards at 3 ms), s1 (240/60 rpm steering: -29 deg instead of
+    -0.5 at 3 ms). Mean speed within 3 %, steering angle within 0.1 deg."""
     monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
     from graindrill.experiments.runner import run_experiment
     from graindrill.scene import load_scene

@@ -126,8 +126,8 @@ class Preset:
 
 
 PRESETS: dict[str, Preset] = {
-    # default_rft's 2 ms full-Jacobian implicit step: every group's speed within 2.2 % of 0.25 ms, the largest
-    # stable step (docs/rft.md; from 2.5 ms on g1 and g5 oscillate); the old diagonal implicit step needed 0.5 ms.
+    # default_rft's 2 ms full-Jacobian implicit step: every group's speed within 2.5 % of 0.25 ms, stable to 3 ms
+    # (docs/rft.md; at 4 ms g1 oscillates); the old diagonal implicit step needed 0.5 ms.
     "rft": Preset("rft", "default_rft", "resistive-force grain model calibrated on the coarse DEM (docs/rft.md), "
                   "default_rft's 2 ms full-Jacobian implicit step; about a second per group on a CPU"),
     "dem": Preset("dem", "default", "DEM at the default scene's coarse CPU resolution: 30 mm grain, "

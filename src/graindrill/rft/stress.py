@@ -201,8 +201,11 @@ def traction_kernel(n: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), dept
 MODE_EXPLICIT = 0
 MODE_DIAGONAL = 1
 MODE_FULL = 2
-#: forward-difference step of :func:`traction_jacobian`, in units of ``v_eps``
-FD_STEP = 1.0e-3
+#: forward-difference step of :func:`traction_jacobian`, in units of ``v_eps``: a secant over 2 mm/s, the
+#: order of a step's velocity change. The tangent (1e-3) sees only the side of the leading share's kinks
+#: it sits on; at 2 ms the shell then locked into a two-step sideways oscillation whenever rounding
+#: nudged it there (group g1, 8 mm blades); with 0.1 every group is stable to 3 ms (docs/rft.md)
+FD_STEP = 0.1
 
 
 @wp.func
@@ -218,6 +221,20 @@ def traction_jacobian(n: wp.vec3, v: wp.vec3, t: wp.vec3, ze: float, zeta: float
     c1 = (traction_at(n, v + wp.vec3(0.0, fd_step, 0.0), ze, zeta, v_eps, lead, lift, shear) - t) / fd_step
     c2 = (traction_at(n, v + wp.vec3(0.0, 0.0, fd_step), ze, zeta, v_eps, lead, lift, shear) - t) / fd_step
     return wp.matrix_from_cols(c0, c1, c2)
+
+
+@wp.func
+def skew_times(r: wp.vec3, m: wp.mat33) -> wp.mat33:
+    """``skew(r) m`` by columns, ``r x m[:, j]`` (the skew matrix's zeros not multiplied)."""
+    return wp.matrix_from_cols(wp.cross(r, wp.vec3(m[0, 0], m[1, 0], m[2, 0])), wp.cross(r, wp.vec3(m[0, 1], m[1, 1], m[2, 1])),
+                               wp.cross(r, wp.vec3(m[0, 2], m[1, 2], m[2, 2])))
+
+
+@wp.func
+def times_skew(m: wp.mat33, r: wp.vec3) -> wp.mat33:
+    """``m skew(r)`` by rows: row i is ``m[i, :] skew(r) = m[i, :] x r``."""
+    return wp.matrix_from_rows(wp.cross(wp.vec3(m[0, 0], m[0, 1], m[0, 2]), r), wp.cross(wp.vec3(m[1, 0], m[1, 1], m[1, 2]), r),
+                               wp.cross(wp.vec3(m[2, 0], m[2, 1], m[2, 2]), r))
 
 
 @wp.func
@@ -315,12 +332,11 @@ def wrench_kernel(centroid: wp.array(dtype=wp.vec3), normal: wp.array(dtype=wp.v
                 # also where the stress is zero (at rest, trailing): its derivative need not be
                 if wp.length(v) < jac_speed:
                     K = traction_jacobian(n, v, t, ze, zeta, v_eps, lead, lift, shear, fd_step) * area[e]
-                    S = wp.skew(rc)
-                    KS = K * S
+                    KS = times_skew(K, rc)
                     wp.atomic_add(blocks, b, 0, K)
                     wp.atomic_add(blocks, b, 1, -KS)
-                    wp.atomic_add(blocks, b, 2, S * K)
-                    wp.atomic_add(blocks, b, 3, -(S * KS))
+                    wp.atomic_add(blocks, b, 2, skew_times(rc, K))
+                    wp.atomic_add(blocks, b, 3, -skew_times(rc, KS))
             elif mode == MODE_DIAGONAL and fl > 0.0:
                 speed = wp.length(v)
                 vh = v / speed
