@@ -4,8 +4,8 @@
 
 Runs ``scenes/default_rft.toml`` (the reference run's machine, pose and schedule: 3.27 s,
 300 rpm screws, its 10 ms output rows) for each configuration: the full-Jacobian implicit step
-(the default, 2 ms: also the largest allowed) at 0.25 ... 2 ms, the same step with the turning
-blades left out of the Jacobian (the earlier default), the diagonal step (MuJoCo-Warp's) and the
+(the default, 2 ms) at 0.25 ... 2.5 ms (the largest allowed), with the turning blades left out of the
+Jacobian (the earlier default), the diagonal step (MuJoCo-Warp's) and the
 explicit one. Each configuration runs ``--repeat`` times (this CPU is shared: the
 wall time varies by up to 1.5 times from run to run); the table gives the fastest and the
 median wall time, the real-time factor of the fastest (simulated / wall; outputs included,
@@ -34,8 +34,8 @@ CONFIGS = [
     ("full 0.25 ms (reference)", 2.5e-4, []),
     ("full 0.5 ms", 5e-4, []),
     ("full 1 ms", 1e-3, []),
-    ("full 2 ms (default, the largest allowed)", 2e-3, []),
-    ("full 2 ms, Jacobian every 3rd step (jacobian_every 3)", 2e-3, ["grain.jacobian_every=3"]),
+    ("full 2 ms (default)", 2e-3, []),
+    ("full 2.5 ms (the largest allowed)", 2.5e-3, []),
     ("full 2 ms, blades left out of the Jacobian (jacobian_speed 0.2)", 2e-3, ["grain.jacobian_speed=0.2"]),
     ("diagonal 0.5 ms (the earlier default)", 5e-4, ['grain.jacobian="diagonal"']),
     ("explicit 0.125 ms", 1.25e-4, ["grain.implicit=false"]),

@@ -148,8 +148,7 @@ def test_machine_elements_exclude_the_bore():
 
 @pytest.mark.parametrize("key,value", [("zeta", -1.0), ("v_eps", 0.0), ("bogus", 1), ("surface", "x"), ("mesh_segments", 4),
                                        ("lift_scale", -0.1), ("bulk_density", 0.0), ("implicit", "yes"),
-                                       ("jacobian", "exact"), ("fast_every", 0), ("element_edge", 0.0), ("jacobian_speed", -1.0),
-                                       ("jacobian_every", 0)])
+                                       ("jacobian", "exact"), ("fast_every", 0), ("element_edge", 0.0), ("jacobian_speed", -1.0)])
 def test_bad_grain_keys(key, value):
     with pytest.raises(InputError) as e:
         build(RftConfig, {key: value}, "grain.")

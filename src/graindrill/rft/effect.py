@@ -86,8 +86,6 @@ class RftConfig:
     fast_every: int = param(1, lo=1, hi=64,
                             doc="elements at least jacobian_speed fast (the turning blades and drums) are evaluated every "
                                 "this many steps, their wrench held in between (the full-Jacobian step with a jacobian_speed only)")
-    jacobian_every: int = param(1, lo=1, hi=64,
-                                doc="the full step's Jacobian is evaluated every this many steps and held in between")
     jacobian: str = param("full", choices=("full", "diagonal"),
                           doc="implicit step with the full generalised Jacobian of the RFT force and the motors' saturating "
                               "servos (MuJoCo C only), or with its diagonal as MuJoCo joint damping (any backend; needs a "
@@ -197,14 +195,13 @@ class RftWrench:
         self.slow_count = wp.zeros(1, dtype=wp.int32, **z)
         xpos, xmat, cvel, sub, com = self.dev_in
         chunk = CPU_CHUNK if self.cpu else 1
-        self.cmds = []  # all elements; the slow ones (multirate); all elements without the Jacobian
-        for every, index, count, md in ((1, self.all_index, self.all_count, mode), (0, self.slow_index, self.slow_count, mode),
-                                        (1, self.all_index, self.all_count, MODE_EXPLICIT)):
+        self.cmds = []  # all elements; the slow ones (multirate)
+        for every, index, count in ((1, self.all_index, self.all_count), (0, self.slow_index, self.slow_count)):
             self.cmds.append(wp.launch(
                 wrench_kernel, dim=(self.n + chunk - 1) // chunk, device=device, record_cmd=True,
                 inputs=[self.centroid, self.normal, self.area, self.body, xpos, xmat, cvel, sub, self.ref, com,
                         self.root, self.hinge, float(surface), float(zeta), float(lam), float(v_eps),
-                        float(lead), float(lift), float(shear), int(md), FD_STEP * float(v_eps),
+                        float(lead), float(lift), float(shear), int(mode), FD_STEP * float(v_eps),
                         min(float(jacobian_speed), 1e30), every, self.slow, index, count, chunk, *self.outputs]))
         self.cmd = self.cmds[0]
         self.wrench = np.zeros((nbody, 6))
@@ -224,12 +221,11 @@ class RftWrench:
     #: whether launches over the slow elements only will follow (their list is kept up to date)
     multirate = True
 
-    def compute_bound(self, all_elements: bool = True, jacobian: bool = True) -> tuple[np.ndarray, np.ndarray]:
+    def compute_bound(self, all_elements: bool = True) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`compute` from the source arrays as they are now (``MjData`` with current
         kinematics). With ``all_elements`` False only the elements that were slower than
         ``jacobian_speed`` at the last evaluation of all are evaluated; the others' wrench is
-        that of the last evaluation of all (held). With ``jacobian`` False (and ``all_elements``)
-        no Jacobian or damping is taken (its outputs are zero)."""
+        that of the last evaluation of all (held)."""
         if self.cpu:
             self.host_out[: None if all_elements else self.n_step_floats] = 0.0
         else:
@@ -237,7 +233,7 @@ class RftWrench:
                 d.assign(h)
             for a in self.outputs[: None if all_elements else 7]:
                 a.zero_()
-        self.cmds[(0 if jacobian else 2) if all_elements else 1].launch()
+        self.cmds[0 if all_elements else 1].launch()
         if all_elements and self.multirate:  # the slow elements' list for the launches until the next evaluation of all
             idx = np.flatnonzero(self.slow.numpy()).astype(np.int32)
             if self.cpu:
@@ -296,7 +292,6 @@ class RftGrainEffect(Effect):
                                  sources=dict(xpos=d.xpos, xmat=d.xmat, cvel=d.cvel, subtree_com=d.subtree_com, xipos=d.xipos))
         self.full_step = FullImplicitStep(m, np.unique(el.body)) if self.mode == MODE_FULL else None
         self.kernel.multirate = self.mode == MODE_FULL and cfg.fast_every > 1
-        self.blocks = np.zeros((m.nbody, 4, 3, 3))  # the Jacobian blocks the full step uses (held between evaluations)
         self.base_damping = m.dof_damping.copy()
         self.free = [(int(m.jnt_bodyid[j]), int(m.jnt_dofadr[j])) for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]
         hinges = [j for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_HINGE]
@@ -328,15 +323,12 @@ class RftGrainEffect(Effect):
         t0 = time.perf_counter()
         d = sim.backend.sync_kinematics()
         every = self.cfg.fast_every if self.mode == MODE_FULL else 1
-        fresh = self.full_step is None or self.n_steps % self.cfg.jacobian_every == 0
-        self.wrench, self.wetted = self.kernel.compute_bound(self.n_steps % every == 0, fresh)
-        if fresh and self.full_step is not None:
-            self.blocks[:] = self.kernel.jacobian_blocks()
+        self.wrench, self.wetted = self.kernel.compute_bound(self.n_steps % every == 0)
         self.n_steps += 1
         sim.xfrc[:] = self.wrench
         sim.backend.set_xfrc_applied(sim.xfrc)
         if self.full_step is not None:
-            self.full_step.begin(d, self.blocks)
+            self.full_step.begin(d, self.kernel.jacobian_blocks())
         elif self.mode == MODE_DIAGONAL:
             c = self.dof_damping()
             sim.backend.set_damping(self.base_damping + c, c * d.qvel)
