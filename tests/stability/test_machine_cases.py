@@ -140,7 +140,9 @@ def _steering(tmp_path, full: bool):
     (heading or pitch changes) and its speed stays bounded."""
     duration = 3.0 if full else 0.3
     rotors = {"screws": {"rpm": 0.0}, "screw1": {"rpm": LIMIT_RPM, "start": 0.02}, "screw2": {"rpm": LIMIT_RPM, "start": 0.02}}
-    scene = buried(duration, full=full)
+    # the machine spins ~180 deg: at the cheap scene's 0.4 ms MuJoCo step the shell's pose, carried linearly
+    # through the DEM substeps, misses by enough for 0.52-0.61 R of overlap (two bed seeds); 0.2 ms keeps it under
+    scene = buried(duration, full=full, **({} if full else {"physics": {"timestep": 2e-4}}))
     scene["rotors"] = rotors
     summary, rows, sim = run(scene, tmp_path)
     assert summary["complete"]

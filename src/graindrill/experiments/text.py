@@ -363,6 +363,13 @@ def _batching(data: dict[str, Any]) -> str:
                       "overhead; the 1-world row shows that the two code paths also differ by themselves on this shared",
                       "2-core host (a profile of one run each has the batch path ~15 % slower per step, not faster), so read",
                       "the gain of batching as batched(1) x N / batched(N) (about 1.25 at N = 8), not the ratio column.", ""]
+        if kind == "cuda":
+            last = b["results"][-1]
+            lines += ["On the GPU one world of ~8e4 grains leaves the card mostly idle (launch- and latency-bound), so N worlds",
+                      f"cost far less than N runs: {last['nworld']} worlds take {last['batched_s'] / b['results'][0]['batched_s']:.1f} "
+                      "times one world's time. What is left per world each MuJoCo step (its MuJoCo C step, pose upload and",
+                      "wrench download, Python) keeps the speed-up near 2; batching more worlds, or a larger bed per world,",
+                      "moves the balance further towards the grain.", ""]
     lines += ["Batches and wall times of the runs above:", "",
               "| preset | experiment | batch (groups sharing a bed) | mode | bed | sum of group wall times (s) |",
               "| --- | --- | --- | --- | --- | --- |"]

@@ -244,7 +244,8 @@ class DemSolver:
         max_cells: int = param(1 << 24, lo=1, doc="largest cell grid; cells grow when the bin would need more")
         touch_first: bool = param(True, doc="list each particle's touching neighbours before the others at rebuilds (less warp divergence)")
         block_dim: int = param(256, lo=32, hi=1024, doc="CUDA threads per block of the step kernel (a multiple of 32)")
-        max_registers: int = param(0, lo=0, hi=255, doc="CUDA register cap per thread of the step kernel (0: the compiler's choice)")
+        max_registers: int = param(64, lo=0, hi=255, doc="CUDA register cap per thread of the step kernel (0: the compiler's; "
+                                                          "64: +18 % on an H100, docs/grain.md)")
         fast_math: bool = param(False, doc="CUDA fast math in the step kernel (approximate float32 division and square root)")
 
     def __init__(
