@@ -5,11 +5,12 @@ import math
 
 import numpy as np
 import pytest
+import warp as wp
 
 from graindrill.errors import InputError
 from graindrill.fields import build
 from graindrill.rft.effect import Elements, RftConfig, RftWrench, machine_elements, triangles
-from graindrill.rft.stress import alphas, tractions
+from graindrill.rft.stress import alphas, traction_at, traction_lanes, tractions
 
 P = math.pi
 CO = dict(A00=0.206, A10=0.169, B11=0.212, B01=0.358, BM11=0.055, C11=-0.124, C01=0.253, CM11=0.007, D10=0.088)
@@ -223,3 +224,36 @@ def test_rft_mujoco_warp_matches_c(tmp_path):
     assert np.abs(c["displacement"]).max() > 1e-3
     np.testing.assert_allclose(w["displacement"], c["displacement"], atol=2e-4)  # float32 MuJoCo-Warp
     np.testing.assert_allclose(w["screw1_rpm"], c["screw1_rpm"], rtol=2e-2, atol=2.0)
+
+
+@wp.kernel
+def _lanes_kernel(n: wp.array(dtype=wp.vec3), v: wp.array(dtype=wp.vec3), fd: float, lanes: wp.array(dtype=wp.vec3),
+                  single: wp.array(dtype=wp.vec3)):
+    i = wp.tid()
+    tl = traction_lanes(n[i], v[i], 0.3, 3.6e5, 0.02, 0.1, 0.26, 1700.0, fd)
+    for k in range(4):
+        dv = wp.vec3(0.0, 0.0, 0.0)
+        if k > 0:
+            dv[k - 1] = fd
+        lanes[4 * i + k] = wp.vec3(tl[0, k], tl[1, k], tl[2, k])
+        single[4 * i + k] = traction_at(n[i], v[i] + dv, 0.3, 3.6e5, 0.02, 0.1, 0.26, 1700.0)
+
+
+def test_traction_lanes_match_four_single_evaluations():
+    """The kernel's four-lane evaluation (traction and its three forward differences at once)
+    gives :func:`traction_at`'s values: leading, sliding, trailing faces, below and above
+    v_eps, at rest, vertical motion (the in-plane axis from the normal, or world x)."""
+    rng = np.random.default_rng(3)
+    n = rng.normal(size=(400, 3))
+    v = rng.normal(size=(400, 3)) * rng.choice([1e-4, 3e-3, 0.02, 0.5, 3.0], size=(400, 1))
+    v[:20] = 0.0  # at rest (the differences are not)
+    v[20:40, :2] = 0.0  # vertical
+    n[30:40, :2] = 0.0  # vertical too: world x
+    n[40:60] = [0.0, 0.0, 1.0]
+    n /= np.linalg.norm(n, axis=1, keepdims=True)
+    args = [wp.array(n.astype(np.float32), dtype=wp.vec3), wp.array(v.astype(np.float32), dtype=wp.vec3), 2e-3]
+    lanes, single = wp.zeros(1600, dtype=wp.vec3), wp.zeros(1600, dtype=wp.vec3)
+    wp.launch(_lanes_kernel, dim=400, inputs=[*args, lanes, single])
+    a, b = lanes.numpy(), single.numpy()
+    assert np.abs(b).max() > 1e4 and (np.abs(b).max(axis=1) == 0).sum() > 50  # loaded and unloaded cases
+    np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-6 * np.abs(b).max())
