@@ -83,7 +83,8 @@ D10 = wp.constant(0.088)
 
 #: CPU compiler flags of this module: host features with LLVM's default inlining and SLP vectorisation
 #: (warp's default raises the inlining thresholds and limits the SLP recursion to depth 4: the lane
-#: arithmetic of :func:`traction_lanes` is then left scalar, the kernel about 30 % slower)
+#: arithmetic of :func:`traction_lanes` is then left scalar, the kernel about 30 % slower). The compiled
+#: CPU code is then specific to the host's CPU: do not share one WARP_CACHE_PATH between hosts of different CPUs.
 wp.set_module_options({"cpu_compiler_flags": "-march=native"})
 
 
