@@ -50,6 +50,8 @@ class GrainConfig:
     dt_safety: float = param(0.2, lo=0.01, hi=0.5, doc="default DEM step as a fraction of the Rayleigh time")
     precision: str = param("float32", choices=("float32", "float64"), doc="DEM precision")
     max_neighbors: int = param(20, lo=4, hi=32, doc="neighbour slots per particle")
+    skin: float = param(0.1, lo=0.01, hi=1.0, doc="neighbour skin as a fraction of the largest diameter (larger: fewer "
+                                                  "rebuilds near fast blades, more slots)")
     machine_slots: int = param(4, lo=1, hi=16, doc="grain-machine tangential history slots per particle")
     ke_threshold: float = param(1e-10, unit="J", lo=0.0, lo_open=True, doc="bed settled below this mean KE per particle")
     conveyor_discharge_angle_deg: float | None = param(None, unit="deg", lo=0.0, hi=90.0, lo_open=True, hi_open=True,
@@ -150,7 +152,7 @@ class DemGrainEffect(Effect):
         self.substeps = 2 * max(1, int(math.ceil(h / (2.0 * dt_target) - 1e-9)))
         self.dt = h / self.substeps
         self.solver = DemSolver(DemSolver.Config(precision=cfg.precision, device=device, dt=self.dt, dt_safety=cfg.dt_safety,
-                                                 max_neighbors=cfg.max_neighbors, gravity=tuple(scene.physics.gravity),
+                                                 max_neighbors=cfg.max_neighbors, skin=cfg.skin, gravity=tuple(scene.physics.gravity),
                                                  block_dim=cfg.block_dim, max_registers=cfg.max_registers, fast_math=cfg.fast_math),
                                 table, walls, self.state, providers=[self.contact])
         hist = _remap_history(bed.history, old_to_new)
