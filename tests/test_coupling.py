@@ -85,10 +85,7 @@ def _reachable(p: MachineParams, body: str, pts: np.ndarray) -> np.ndarray:
     """Body-frame points grain can reach: not inside a screw's sealed drum-and-nose cavity."""
     if not body.startswith("screw"):
         return np.ones(len(pts), dtype=bool)
-    lay = geometry.screw_layout(p)
-    rad = np.hypot(pts[:, 1], pts[:, 2])
-    env = np.where(pts[:, 0] <= lay.x_front, p.drum_radius, geometry.nose_radius(p, pts[:, 0]))
-    return ~((pts[:, 0] >= lay.x_rear) & (pts[:, 0] <= lay.x_tip) & (rad < env))
+    return ~geometry.in_screw_cavity(p, pts)
 
 
 PARTS = [("shell", "tube"), ("screw1", "drum"), ("screw1", "nose"), ("screw1", "blade0"), ("screw2", "blade0"),

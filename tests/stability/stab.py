@@ -87,8 +87,6 @@ def centre_clearance(sim: Any) -> tuple[float, float]:
     res = geometry.MeshResolution(segments=eff.cfg.mesh_segments, blade_segments_per_turn=eff.cfg.mesh_segments)
     solids = geometry.solids(sim.params, res)
     d = sim.backend.sync_kinematics()
-    p = sim.params
-    lay = geometry.screw_layout(p)
     min_sd, max_ratio = np.inf, 0.0
     for body in BODY_NAMES:
         bid = sim.body_ids[body]
@@ -99,10 +97,7 @@ def centre_clearance(sim: Any) -> tuple[float, float]:
             continue
         sd, _ = solids[body].signed_distance(local[near])
         if body.startswith("screw"):
-            ln = local[near]
-            env = np.where(ln[:, 0] <= lay.x_front, p.drum_radius, geometry.nose_radius(p, ln[:, 0]))
-            cavity = (ln[:, 0] >= lay.x_rear) & (ln[:, 0] <= lay.x_tip) & (np.hypot(ln[:, 1], ln[:, 2]) < env)
-            sd = np.where(cavity, -np.inf, sd)
+            sd = np.where(geometry.in_screw_cavity(sim.params, local[near]), -np.inf, sd)
         min_sd = min(min_sd, float(sd.min()))
         max_ratio = max(max_ratio, float(((r[near] - sd) / r[near]).max()))
     return min_sd, max_ratio

@@ -197,16 +197,11 @@ class DemGrainEffect(Effect):
     def _in_screw_drums(self, sim: Simulation, x: np.ndarray) -> np.ndarray:
         """Particles inside a screw's sealed drum-and-nose cavity (outside every wall, so the
         mesh query alone keeps them): inside the drum radius, or the nose profile, of a screw."""
-        p = self.scene.machine
-        lay = geometry.screw_layout(p)
         inside = np.zeros(len(x), dtype=bool)
         for name in ROTOR_NAMES[:4]:
             bid = sim.body_ids[name]
-            R = sim.data.xmat[bid].reshape(3, 3)
-            local = (x - sim.data.xpos[bid]) @ R
-            rad = np.hypot(local[:, 1], local[:, 2])
-            prof = np.where(local[:, 0] <= lay.x_front, p.drum_radius, geometry.nose_radius(p, local[:, 0]))
-            inside |= (local[:, 0] >= lay.x_rear) & (local[:, 0] <= lay.x_tip) & (rad < prof)
+            local = (x - sim.data.xpos[bid]) @ sim.data.xmat[bid].reshape(3, 3)
+            inside |= geometry.in_screw_cavity(self.scene.machine, local)
         return inside
 
     # ---- stepping ----

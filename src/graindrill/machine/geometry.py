@@ -295,6 +295,15 @@ def nose_radius(p: MachineParams, x: np.ndarray | float) -> np.ndarray:
     return np.where((x >= lay.x_front) & (x <= lay.x_tip), r, 0.0)
 
 
+def in_screw_cavity(p: MachineParams, local: np.ndarray) -> np.ndarray:
+    """Which screw-body-frame points ``local`` (N, 3), m, lie inside the sealed drum-and-nose
+    cavity (inside the drum radius, or the nose profile, between the rear cap and the tip)."""
+    lay = screw_layout(p)
+    rad = np.hypot(local[:, 1], local[:, 2])
+    prof = np.where(local[:, 0] <= lay.x_front, p.drum_radius, nose_radius(p, local[:, 0]))
+    return (local[:, 0] >= lay.x_rear) & (local[:, 0] <= lay.x_tip) & (rad < prof)
+
+
 def _ro(a: np.ndarray) -> np.ndarray:
     a = np.ascontiguousarray(a)
     a.flags.writeable = False
