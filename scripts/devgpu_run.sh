@@ -11,14 +11,15 @@ pack() { tar czf "$FINAL/results.tgz.part" -C "$OUT" . && mv "$FINAL/results.tgz
 export PYTHONPATH=/tmp/site:$PWD/src WARP_CACHE_PATH=/tmp/wc GRAINDRILL_CACHE=/tmp/gc PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/card.txt"
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
+case "$CARD" in *H200*) CARD_KEY=h200;; *) CARD_KEY=h100;; esac  # bench_grain's bandwidth table
 for stage in "$@"; do
   case $stage in
     tests) timeout 400 python3 -m pytest tests/test_gpu.py tests/test_grain_forces.py tests/test_grain_impact.py \
              tests/test_grain_momentum.py tests/test_grain_rolling.py tests/test_coupling_contact.py tests/test_rft.py \
              -m gpu -q -s -p no:cacheprovider -o addopts="-ra" > "$OUT/gpu_tests.log" 2>&1; tail -25 "$OUT/gpu_tests.log" ;;
-    bench) timeout ${BENCH_TIMEOUT:-300} python3 scripts/bench_grain.py --device cuda --card "$(case "$CARD" in *H200*) echo h200;; *) echo h100;; esac)" --json "$OUT/bench_gpu.json" 2>&1 | tail -25 ;;
+    bench) timeout ${BENCH_TIMEOUT:-300} python3 scripts/bench_grain.py --device cuda --card "$CARD_KEY" --json "$OUT/bench_gpu.json" 2>&1 | tail -25 ;;
     benchvar)  # code-generation variants of the step kernel on one settled 1e6 bed
-      timeout ${BENCH_TIMEOUT:-200} python3 scripts/bench_grain.py --device cuda --sizes 1000000 --card "$(case "$CARD" in *H200*) echo h200;; *) echo h100;; esac)" \
+      timeout ${BENCH_TIMEOUT:-200} python3 scripts/bench_grain.py --device cuda --sizes 1000000 --card "$CARD_KEY" \
         --variants "${VARIANTS:-touch_first=0;touch_first=1;block_dim=128;block_dim=64;block_dim=512;max_registers=64;max_registers=96;fast_math=1}" \
         --json "$OUT/bench_variants.json" 2>&1 | tail -12 ;;
     batch)  # parallel worlds against sequential runs (issue 10)

@@ -220,12 +220,12 @@ def kernels(scalar: Any) -> SimpleNamespace:
                             if j == i:
                                 continue
                             d = x_in[j] - xi
-                            reach = ri + radius_in[j] + skin
+                            rsum = ri + radius_in[j]
+                            reach = rsum + skin
                             d2 = wp.dot(d, d)
-                            touching = d2 < (ri + radius_in[j]) * (ri + radius_in[j])
                             take = d2 < reach * reach
                             if touch_first != 0:
-                                take = take and (touching == (sweep == 0))
+                                take = take and ((d2 < rsum * rsum) == (sweep == 0))
                             if take:
                                 if cnt < capacity:
                                     nbr_out[cnt, i] = j
