@@ -20,16 +20,18 @@ for stage in "$@"; do
     bench) timeout ${BENCH_TIMEOUT:-300} python3 scripts/bench_grain.py --device cuda --card "$CARD_KEY" --json "$OUT/bench_gpu.json" 2>&1 | tail -25 ;;
     benchvar)  # code-generation variants of the step kernel on one settled 1e6 bed
       timeout ${BENCH_TIMEOUT:-200} python3 scripts/bench_grain.py --device cuda --sizes 1000000 --card "$CARD_KEY" \
-        --variants "${VARIANTS:-touch_first=0;touch_first=1;block_dim=128;block_dim=64;block_dim=512;max_registers=64;max_registers=96;fast_math=1}" \
+        --variants "${VARIANTS:-touch_first=0;touch_first=1;block_dim=128;block_dim=64;block_dim=512;max_registers=64;max_registers=96;fast_math=0;fast_math=1}" \
         --json "$OUT/bench_variants.json" 2>&1 | tail -12 ;;
     batch)  # parallel worlds against sequential runs (issue 10)
       timeout ${BATCH_TIMEOUT:-300} python3 scripts/bench_batch.py --device cuda ${BATCH_ARGS:-} --json "$OUT/bench_batch_cuda.json" 2>&1 | tail -12 ;;
     reference)
       timeout ${REF_TIMEOUT:-540} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
         --set physics.timestep=1.6e-4 --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1; tail -6 "$OUT/reference.log" ;;
-    profile)
-      timeout 200 python3 scripts/profile_run.py reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-        --set physics.timestep=1.6e-4 --steps 100 --json "$OUT/profile.json" 2>&1 | tail -10 ;;
+    profile)  # the split during the drive (PROF_START s), per neighbour skin in PROF_SKINS
+      for skin in ${PROF_SKINS:-0.1}; do
+        timeout ${PROF_TIMEOUT:-300} python3 scripts/profile_run.py reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
+          --set physics.timestep=1.6e-4 --set grain.skin=$skin --start ${PROF_START:-0.3} --steps 100 --json "$OUT/profile_skin$skin.json" 2>&1 | tail -9
+      done ;;
     sweep)
       for rpm in 180 240; do
         timeout ${SWEEP_TIMEOUT:-200} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \

@@ -60,7 +60,7 @@ class GrainConfig:
     mesh_segments: int = param(48, lo=12, hi=512, doc="mesh segments per turn/circle of the machine's contact meshes")
     block_dim: int = param(256, lo=32, hi=1024, doc="CUDA threads per block of the DEM step kernel (a multiple of 32)")
     max_registers: int = param(64, lo=0, hi=255, doc="CUDA register cap per thread of the DEM step kernel (0: compiler's)")
-    fast_math: bool = param(False, doc="CUDA fast math in the DEM step kernel (approximate float32 division, square root)")
+    fast_math: bool = param(True, doc="CUDA fast math in the DEM step kernel (approximate float32 division, square root; ignored on CPU)")
 
 
 def surface_height(z: np.ndarray, radius: np.ndarray) -> float:

@@ -246,7 +246,8 @@ class DemSolver:
         block_dim: int = param(256, lo=32, hi=1024, doc="CUDA threads per block of the step kernel (a multiple of 32)")
         max_registers: int = param(64, lo=0, hi=255, doc="CUDA register cap per thread of the step kernel (0: the compiler's; "
                                                           "64: +18 % on an H100, docs/grain.md)")
-        fast_math: bool = param(False, doc="CUDA fast math in the step kernel (approximate float32 division and square root)")
+        fast_math: bool = param(True, doc="CUDA fast math in the step kernel (approximate float32 division and square root; "
+                                          "+22 % on an H100, docs/grain.md); ignored on CPU, where -ffast-math would drop NaN checks")
 
     def __init__(
         self,
@@ -267,7 +268,7 @@ class DemSolver:
         self.vec3 = state.vec3
         if config.block_dim % 32:
             raise InputError("grain.block_dim", config.block_dim, "a multiple of 32 in [32, 1024]")
-        self.k = _kernels(self.scalar, config.max_registers, config.fast_math)
+        self.k = _kernels(self.scalar, config.max_registers, bool(config.fast_math and self.device.is_cuda))
         self.kn = nbr_kernels(self.scalar)
         host = state.to_numpy(order="index")
         mats = sorted(set(int(m) for m in host["material"]))
