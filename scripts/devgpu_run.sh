@@ -12,9 +12,10 @@ export PYTHONPATH=/tmp/site:$PWD/src WARP_CACHE_PATH=/tmp/wc GRAINDRILL_CACHE=/t
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/card.txt"
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
 case "$CARD" in *H200*) CARD_KEY=h200;; *) CARD_KEY=h100;; esac  # bench_grain's bandwidth table
+skin_arg() { [ -s "$OUT/best_skin" ] && echo "--set grain.skin=$(cat "$OUT/best_skin")"; }  # from the profile stage, if run
 for stage in "$@"; do
   case $stage in
-    tests) timeout 400 python3 -m pytest tests/test_gpu.py tests/test_grain_forces.py tests/test_grain_impact.py \
+    tests) timeout ${TESTS_TIMEOUT:-400} python3 -m pytest tests/test_gpu.py tests/test_grain_forces.py tests/test_grain_impact.py \
              tests/test_grain_momentum.py tests/test_grain_rolling.py tests/test_coupling_contact.py tests/test_rft.py \
              -m gpu -q -s -p no:cacheprovider -o addopts="-ra" > "$OUT/gpu_tests.log" 2>&1; tail -25 "$OUT/gpu_tests.log" ;;
     bench) timeout ${BENCH_TIMEOUT:-300} python3 scripts/bench_grain.py --device cuda --card "$CARD_KEY" --json "$OUT/bench_gpu.json" 2>&1 | tail -25 ;;
@@ -26,16 +27,18 @@ for stage in "$@"; do
       timeout ${BATCH_TIMEOUT:-300} python3 scripts/bench_batch.py --device cuda ${BATCH_ARGS:-} --json "$OUT/bench_batch_cuda.json" 2>&1 | tail -12 ;;
     reference)
       timeout ${REF_TIMEOUT:-540} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-        --set physics.timestep=1.6e-4 --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1; tail -6 "$OUT/reference.log" ;;
+        --set physics.timestep=1.6e-4 $(skin_arg) --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1; tail -6 "$OUT/reference.log" ;;
     profile)  # the split during the drive (PROF_START s), per neighbour skin in PROF_SKINS
       for skin in ${PROF_SKINS:-0.1}; do
         timeout ${PROF_TIMEOUT:-300} python3 scripts/profile_run.py reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
           --set physics.timestep=1.6e-4 --set grain.skin=$skin --start ${PROF_START:-0.3} --steps 100 --json "$OUT/profile_skin$skin.json" 2>&1 | tail -9
-      done ;;
+      done
+      python3 -c "import json,glob; r=[json.load(open(f)) for f in glob.glob('$OUT/profile_skin*.json')]; print(min(r, key=lambda j: j['wall_per_mujoco_step_s'])['skin'])" \
+        > "$OUT/best_skin" 2>/dev/null && echo "fastest skin: $(cat "$OUT/best_skin")" ;;
     sweep)
       for rpm in 180 240; do
         timeout ${SWEEP_TIMEOUT:-200} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-          --set physics.timestep=1.6e-4 --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1; tail -3 "$OUT/sweep_$rpm.log"
+          --set physics.timestep=1.6e-4 $(skin_arg) --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1; tail -3 "$OUT/sweep_$rpm.log"
       done ;;
     stability)  # the full cases; the record is appended per bound, so a stage stopped at its limit keeps the cases run
       GRAINDRILL_STABILITY_RECORD="$OUT/stability_record.jsonl" GRAINDRILL_STABILITY_DEVICE=cuda timeout ${STAB_TIMEOUT:-540} \
