@@ -352,3 +352,18 @@ def with_recording(overrides: Mapping[str, Any] | None, rrd: str | None) -> dict
         o.setdefault("effects", {})["recording"] = True
         o.setdefault("recording", {})["file"] = str(rrd)
     return o
+
+
+def add_grain_variants(suite: Any, make: Any, verb: str, time_limit: float) -> tuple[Any, Any]:
+    """Register a task's two suite entries on ``suite``: ``dem`` (tag "benchmarking") and
+    ``rft`` (tag "fast"), each calling ``make(grain, ...)``; returns them (dem, rft)."""
+
+    def dem(time_limit: float = time_limit, random: Any = None, environment_kwargs: Mapping[str, Any] | None = None, **kw: Any):
+        return make("dem", time_limit=time_limit, random=random, environment_kwargs=environment_kwargs, **kw)
+
+    def rft(time_limit: float = time_limit, random: Any = None, environment_kwargs: Mapping[str, Any] | None = None, **kw: Any):
+        return make("rft", time_limit=time_limit, random=random, environment_kwargs=environment_kwargs, **kw)
+
+    dem.__doc__ = f"{verb} in the DEM bed (30 mm soft grain unless ``grain_diameter`` is given)."
+    rft.__doc__ = f"{verb} with the resistive-force grain model (cheap; see docs/rft.md for its limits)."
+    return suite.add("benchmarking")(dem), suite.add("fast")(rft)

@@ -90,13 +90,4 @@ def make(grain: str = "dem", grain_diameter: float = 0.03, time_limit: float = T
     return common.make_environment(physics, task, time_limit, CONTROL_TIMESTEP, environment_kwargs)
 
 
-@SUITE.add("benchmarking")
-def dem(time_limit: float = TIME_LIMIT, random: Any = None, environment_kwargs: Mapping[str, Any] | None = None, **kw: Any):
-    """Drill through the DEM bed (30 mm soft grain unless ``grain_diameter`` is given)."""
-    return make("dem", time_limit=time_limit, random=random, environment_kwargs=environment_kwargs, **kw)
-
-
-@SUITE.add("fast")
-def rft(time_limit: float = TIME_LIMIT, random: Any = None, environment_kwargs: Mapping[str, Any] | None = None, **kw: Any):
-    """Drill with the resistive-force grain model (cheap; see docs/rft.md for its limits)."""
-    return make("rft", time_limit=time_limit, random=random, environment_kwargs=environment_kwargs, **kw)
+dem, rft = common.add_grain_variants(SUITE, make, "Drill through", TIME_LIMIT)
