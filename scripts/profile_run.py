@@ -2,7 +2,8 @@
 
     python scripts/profile_run.py reference --set physics.device="cuda" --steps 200 --json out/profile.json
 
-Runs to ``--start`` (simulated s; the drive of the reference starts at 0.27 s) and ``--warmup`` MuJoCo steps more, then times ``--steps`` steps the normal way (CUDA graph of
+Runs to ``--start`` (simulated s; the reference's drive starts at 0.27 s) and ``--warmup``
+MuJoCo steps more, then times ``--steps`` steps the normal way (CUDA graph of
 the substeps), then the same number again eagerly with a device synchronisation around each
 phase: body upload, grain-machine contact kernel, the rest of the DEM step (grain-grain
 contacts, walls, integration), neighbour rebuilds, wrench download, MuJoCo step. The eager

@@ -29,6 +29,7 @@ import numpy as np
 import pytest
 import warp as wp
 
+from graindrill.coupling.clearance import centre_clearance
 from graindrill.grain.materials import SOYBEAN, STEEL, ContactPair, effective_modulus
 from graindrill.kinematics import rotmat
 from graindrill.machine import geometry, meshes
@@ -505,31 +506,11 @@ def test_no_tunnelling_at_motor_speed_limit(buried):
     signed distance of every body's solid in its final pose). Asserted: every centre outside
     (distance > 0) and every overlap < 0.5 radius. Measured: smallest centre distance to a
     part 13.3 mm (radii 13.5-16.5 mm), largest overlap 0.077 of a radius."""
-    from graindrill.machine.params import BODY_NAMES
-
     rpm = MachineParams().motor_max_speed_rpm
     summary, rows, sim = buried.get("limit", rpm=rpm)
     assert summary["complete"]
     assert max(r["screw1_rpm"] for r in rows) > 0.95 * rpm
-    eff = sim.effects[0]
-    s = eff.state.to_numpy()
-    x, r = s["x"], s["radius"]
-    solids = geometry.solids(sim.params, geometry.MeshResolution(segments=eff.cfg.mesh_segments,
-                                                                blade_segments_per_turn=eff.cfg.mesh_segments))
-    sim.backend.sync_kinematics()
-    d = sim.data
-    min_sd, max_ratio = np.inf, -np.inf
-    for body in BODY_NAMES:
-        bid = sim.body_ids[body]
-        local = (x - d.xpos[bid]) @ d.xmat[bid].reshape(3, 3)
-        lo, hi = solids[body].bbox
-        near = np.flatnonzero(np.all((local > lo - r[:, None]) & (local < hi + r[:, None]), axis=1))
-        if not len(near):
-            continue
-        sd, _ = solids[body].signed_distance(local[near])
-        assert np.all(_reachable(sim.params, body, local[near])), f"particle centre inside a sealed cavity of {body}"
-        min_sd = min(min_sd, float(sd.min()))
-        max_ratio = max(max_ratio, float(((r[near] - sd) / r[near]).max()))
+    min_sd, max_ratio = centre_clearance(sim)  # -inf for a centre in a sealed screw cavity
     print(f"smallest centre distance {min_sd * 1e3:.2f} mm, largest overlap / radius {max_ratio:.3f}")
     assert min_sd > 0.0
     assert max_ratio < 0.5

@@ -74,35 +74,6 @@ def rows(out: Path) -> list[dict[str, float]]:
         return [{k: float(v) for k, v in r.items()} for r in csv.DictReader(fh)]
 
 
-def centre_clearance(sim: Any) -> tuple[float, float]:
-    """(smallest signed distance of a particle centre to any machine solid, m; largest
-    overlap / radius), exact solids (numpy), bodies at their current poses. A centre in a
-    screw's sealed drum cavity counts as inside (-inf)."""
-    from graindrill.machine import geometry
-    from graindrill.machine.params import BODY_NAMES
-
-    eff = sim.effects[0]
-    s = eff.state.to_numpy()
-    x, r = s["x"], s["radius"]
-    res = geometry.MeshResolution(segments=eff.cfg.mesh_segments, blade_segments_per_turn=eff.cfg.mesh_segments)
-    solids = geometry.solids(sim.params, res)
-    d = sim.backend.sync_kinematics()
-    min_sd, max_ratio = np.inf, 0.0
-    for body in BODY_NAMES:
-        bid = sim.body_ids[body]
-        local = (x - d.xpos[bid]) @ d.xmat[bid].reshape(3, 3)
-        lo, hi = solids[body].bbox
-        near = np.flatnonzero(np.all((local > lo - r[:, None]) & (local < hi + r[:, None]), axis=1))
-        if not len(near):
-            continue
-        sd, _ = solids[body].signed_distance(local[near])
-        if body.startswith("screw"):
-            sd = np.where(geometry.in_screw_cavity(sim.params, local[near]), -np.inf, sd)
-        min_sd = min(min_sd, float(sd.min()))
-        max_ratio = max(max_ratio, float(((r[near] - sd) / r[near]).max()))
-    return min_sd, max_ratio
-
-
 def grain_energy(solver: Any, state: Any) -> dict[str, float]:
     """Kinetic, potential and contact elastic energy of a bare DEM state (the guard kernel), J."""
     import warp as wp

@@ -8,8 +8,9 @@ import math
 
 import numpy as np
 import pytest
-from stab import BED, BED_FULL, SHORT, STIFF, bound, buried, centre_clearance, run
+from stab import BED, BED_FULL, SHORT, STIFF, bound, buried, run
 
+from graindrill.coupling.clearance import centre_clearance
 from graindrill.errors import GuardError, InputError
 from graindrill.machine.params import MachineParams
 
