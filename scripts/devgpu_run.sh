@@ -3,6 +3,7 @@
 # two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench benchvar batch reference profile sweep stability tradeoff)
 # Results are written under $W (/tmp/gout) and packed into $OUT/results.tgz after every stage, so
 # that a stage stopped at its limit leaves the earlier ones (the device returns at most 8 files).
+# The 6 mm runs use G x 0.01 and a MuJoCo step (REF_H) of 4 DEM steps at 0.2 T_R (the bed's settling step).
 set -uo pipefail
 FINAL=${OUT:-out/gpu}
 OUT=${W:-/tmp/gout}
@@ -27,18 +28,18 @@ for stage in "$@"; do
       timeout ${BATCH_TIMEOUT:-300} python3 scripts/bench_batch.py --device cuda ${BATCH_ARGS:-} --json "$OUT/bench_batch_cuda.json" 2>&1 | tail -12 ;;
     reference)
       timeout ${REF_TIMEOUT:-540} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-        --set physics.timestep=1.6e-4 $(skin_arg) --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1; tail -6 "$OUT/reference.log" ;;
+        --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1; tail -6 "$OUT/reference.log" ;;
     profile)  # the split during the drive (PROF_START s), per neighbour skin in PROF_SKINS
       for skin in ${PROF_SKINS:-0.1}; do
         timeout ${PROF_TIMEOUT:-300} python3 scripts/profile_run.py reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-          --set physics.timestep=1.6e-4 --set grain.skin=$skin --start ${PROF_START:-0.3} --steps 100 --json "$OUT/profile_skin$skin.json" 2>&1 | tail -9
+          --set physics.timestep=${REF_H:-1.465e-4} --set grain.skin=$skin --start ${PROF_START:-0.3} --steps 100 --json "$OUT/profile_skin$skin.json" 2>&1 | tail -9
       done
       python3 -c "import json,glob; r=[json.load(open(f)) for f in glob.glob('$OUT/profile_skin*.json')]; print(min(r, key=lambda j: j['wall_per_mujoco_step_s'])['skin'])" \
         > "$OUT/best_skin" 2>/dev/null && echo "fastest skin: $(cat "$OUT/best_skin")" ;;
     sweep)
       for rpm in 180 240; do
         timeout ${SWEEP_TIMEOUT:-200} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-          --set physics.timestep=1.6e-4 $(skin_arg) --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1; tail -3 "$OUT/sweep_$rpm.log"
+          --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1; tail -3 "$OUT/sweep_$rpm.log"
       done ;;
     stability)  # the full cases; the record is appended per bound, so a stage stopped at its limit keeps the cases run
       GRAINDRILL_STABILITY_RECORD="$OUT/stability_record.jsonl" GRAINDRILL_STABILITY_DEVICE=cuda timeout ${STAB_TIMEOUT:-540} \
