@@ -617,7 +617,8 @@ def test_profile_script_splits_a_coupled_step(grain_cache, tmp_path):
     assert mod.main(["default", *sum((["--set", s] for s in sets), []), "--warmup", "2", "--steps", "3", "--json", str(out)]) == 0
     r = _json.loads(out.read_text())
     phases = r["eager_phase_s"]
-    assert set(phases) == {"upload", "grain_machine", "grain_grain", "wrench", "mujoco"}
-    assert all(v > 0 for v in phases.values())
+    assert set(phases) == {"upload", "grain_machine", "rebuild", "grain_grain", "wrench", "mujoco"}
+    assert all(v > 0 for k, v in phases.items() if k != "rebuild") and phases["rebuild"] >= 0  # a settled bed may not rebuild
+    assert r["rebuilds_per_substep"] >= 0 and r["start_s"] == 0.0
     assert sum(phases.values()) <= 1.05 * r["eager_wall_per_mujoco_step_s"]
     assert r["n_particles"] > 100 and r["particle_steps_per_s"] > 0
