@@ -42,6 +42,7 @@ from graindrill.fields import build, param
 from graindrill.kinematics import grain_wrench_columns
 from graindrill.machine.params import ROTOR_NAMES
 from graindrill.paths import scenes_dir
+from graindrill.rft.batched import BatchedLaunch
 from graindrill.rft.elements import Elements, machine_elements, outer_pile_mask, triangles
 from graindrill.rft.implicit import FullImplicitStep, implicit_integrator
 from graindrill.rft.stress import FD_STEP, MODE_DIAGONAL, MODE_EXPLICIT, MODE_FULL, wrench_kernel
@@ -203,6 +204,14 @@ class RftWrench:
                         self.root, self.hinge, float(surface), float(zeta), float(lam), float(v_eps),
                         float(lead), float(lift), float(shear), int(mode), FD_STEP * float(v_eps),
                         min(float(jacobian_speed), 1e30), every, self.slow, index, count, chunk, *self.outputs]))
+        # on the CPU the default full step (every element in the Jacobian) evaluates all elements 16 at a
+        # time (graindrill.rft.batched; the same values, four times faster); every element is then slow
+        self.batched = None
+        if self.cpu and mode == MODE_FULL and math.isinf(jacobian_speed):
+            self.batched = BatchedLaunch(el, device, self.dev_in, self.ref, surface, zeta, lam, v_eps, lead, lift, shear,
+                                         FD_STEP * float(v_eps), (self.force, self.torque, self.wetted, self.outputs[6]))
+            self.cmds[0] = self.batched
+            self.slow.fill_(1)
         self.cmd = self.cmds[0]
         self.wrench = np.zeros((nbody, 6))
 
