@@ -84,6 +84,39 @@ def test_full_jacobian_matches_finite_differences(tmp_path, monkeypatch):
     assert a @ b > 0.6 * np.linalg.norm(a) * np.linalg.norm(b) and 0.5 < np.linalg.norm(a) / np.linalg.norm(b) < 2.0
 
 
+def test_batched_cpu_kernel_agrees_with_the_per_element_kernel(tmp_path, monkeypatch):
+    """The default full step on the CPU runs graindrill.rft.batched (16 elements per SIMD batch);
+    on the drilling machine its forces, moments, loaded areas and Jacobian blocks are the
+    per-element kernel's (a finite jacobian_speed above every speed keeps that one) to float32
+    rounding of sums taken in another order."""
+    monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
+    from graindrill.rft.effect import hinge_axes, shear_per_depth
+    from graindrill.rft.elements import machine_elements
+    from graindrill.simulation import Simulation
+
+    scene = short_scene(2e-3)
+    sim = Simulation(scene)
+    for _ in range(200):
+        sim.step()
+    eff = sim.effects[0]
+    m, d = sim.model, sim.backend.sync_kinematics()
+    assert eff.kernel.batched is not None
+    cfg = eff.cfg
+    el = machine_elements(scene.machine, sim.body_ids, cfg.mesh_segments, cfg.element_edge)
+    src = dict(xpos=d.xpos, xmat=d.xmat, cvel=d.cvel, subtree_com=d.subtree_com, xipos=d.xipos)
+    per_element = RftWrench(el, m.nbody, "cpu", cfg.surface, eff.zeta, eff.lam, cfg.v_eps, cfg.lead_width, eff.lift,
+                            m.body_rootid, shear_per_depth(cfg), hinge_axes(m), MODE_FULL, 1e30, sources=src)
+    assert per_element.batched is None
+    w1, a1 = eff.kernel.compute_bound()
+    b1 = eff.kernel.jacobian_blocks().copy()
+    w0, a0 = per_element.compute_bound()
+    b0 = per_element.jacobian_blocks()
+    assert np.abs(w0[:, :3]).max() > 10.0 and np.abs(b0).max() > 1e3
+    np.testing.assert_allclose(w1, w0, rtol=0, atol=2e-6 * np.abs(w0).max())
+    np.testing.assert_allclose(a1, a0, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose(b1, b0, rtol=0, atol=2e-6 * np.abs(b0).max())
+
+
 def test_full_step_converges_and_the_servos_saturate_implicitly(tmp_path, monkeypatch):
     """Displacement and screw torque of a 2 ms full-Jacobian step within 5 % and 2 % of a 0.25 ms
     one, itself within 3 % of an explicit 0.125 ms step (an independent reference). The unloaded
