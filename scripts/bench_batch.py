@@ -67,14 +67,12 @@ def scene(world: int, particles: Path, diameter: float, duration: float, device:
 
 def run_sequential(worlds: int, args: argparse.Namespace, tmp: Path, duration: float) -> list[dict]:
     """Each world alone; per world its run wall time and set-up time, s."""
-    from graindrill.coupling.batch import detach_grain_guard
     from graindrill.simulation import Simulation
 
     out = []
     for w in range(worlds):
         t0 = time.perf_counter()
         sim = Simulation(scene(w, tmp / "bed.npz", args.diameter, duration, args.device))
-        detach_grain_guard(sim)  # the batch runs without it: the same guard work on both sides
         setup = time.perf_counter() - t0
         s = sim.run(tmp / f"seq{w}", progress=False)
         out.append({"world": w, "run_s": s["wall_s"], "setup_s": setup, "n_particles": s["n_particles"], "steps": s["steps"],

@@ -73,10 +73,10 @@ def test_two_worlds_match_separate_runs(bed_file, tmp_path):
     from graindrill.simulation import Simulation
 
     scenes = [scene_from_dict(tiny_scene(bed_file, 300.0)), scene_from_dict(tiny_scene(bed_file, -200.0, blade_height=0.008))]
-    alone = []
+    alone, alone_summary = [], []
     for k, sc in enumerate(scenes):
         sim = Simulation(sc)
-        sim.run(tmp_path / f"alone{k}", progress=False)
+        alone_summary.append(sim.run(tmp_path / f"alone{k}", progress=False))
         alone.append(sim.effects[0].state.to_numpy(order="pid")["x"])
     sims = [Simulation(sc) for sc in scenes]
     summaries = run_worlds(sims, [tmp_path / "b0", tmp_path / "b1"])
@@ -92,6 +92,12 @@ def test_two_worlds_match_separate_runs(bed_file, tmp_path):
             b = np.array([r[col] for r in rb])
             scale = max(1.0, float(np.abs(a).max()))
             worst = max(worst, float(np.abs(a - b).max()) / scale)
+        # each world's guard counted its own grain only: the same energy account and largest overlaps as alone
+        ea, eb = alone_summary[k]["grain_energy_J"], summaries[k]["grain_energy_J"]
+        assert set(ea) == set(eb) and ea["ke_grain"] > 0
+        worst = max(worst, max(abs(ea[key] - eb[key]) / max(1.0, abs(ea[key])) for key in ea))
+        ma, mb = alone_summary[k]["guards"]["max"], summaries[k]["guards"]["max"]
+        worst = max(worst, max(abs(ma[key] - mb[key]) for key in ("overlap_grain", "overlap_machine")))
         xk = xb[eng.world_slice(k)] - eng.offsets[k]
         assert xk.shape == alone[k].shape
         worst = max(worst, float(np.abs(xk - alone[k]).max()))
@@ -100,6 +106,26 @@ def test_two_worlds_match_separate_runs(bed_file, tmp_path):
     # the worlds did differ (world 1 turns the other way): so the test can see crosstalk
     t0, t1 = _rows(tmp_path / "b0" / "timeseries.csv"), _rows(tmp_path / "b1" / "timeseries.csv")
     assert abs(t0[-1]["screw1_torque"] - t1[-1]["screw1_torque"]) > 0.1
+
+
+def test_a_guard_trip_in_one_world_stops_the_batch_and_names_the_world(bed_file, tmp_path):
+    """World 1's guard set to trip at any overlap (guards.max_overlap = 1e-6), world 0's at the
+    default: the batch stops with a GuardError naming world 1, its scene and the body (measured:
+    step 30, the first grain touching world 1's screw 1), and world 0's summary (written, valid)
+    says the batch stopped."""
+    import json
+
+    from graindrill.coupling.batch import run_worlds
+    from graindrill.errors import GuardError
+    from graindrill.scene import scene_from_dict
+    from graindrill.simulation import Simulation
+
+    strict = dict(tiny_scene(bed_file, -200.0), name="strict", guards={"max_overlap": 1e-6})
+    sims = [Simulation(scene_from_dict(tiny_scene(bed_file, 300.0))), Simulation(scene_from_dict(strict))]
+    with pytest.raises(GuardError, match=r"guard 'overlap' .* world 1 \(strict\): machine body screw1"):
+        run_worlds(sims, [tmp_path / "b0", tmp_path / "b1"])
+    s0 = json.loads((tmp_path / "b0" / "summary.json").read_text())
+    assert not s0["complete"] and "batch of 2 worlds stopped" in s0["guards"]["stopped"]
 
 
 def test_worlds_do_not_feel_each_others_machine_or_walls():

@@ -16,12 +16,15 @@ run: its ``dem`` effect pours or loads its bed and clears the machine out of it.
   (``world_of_pid``, by permanent id, so the solver's reordering needs nothing new), poses,
   wrenches and flags per world and body (slot ``world * nbody + body``);
 - per MuJoCo step (:func:`run_worlds`): every world's controls and body poses, the shared
-  substeps once, then every world takes its wrench rows and steps its MuJoCo.
+  substeps once, then every world takes its wrench rows and steps its MuJoCo;
+- the guards: each world keeps its own grain guard (:mod:`graindrill.guards.grain`), which
+  now reduces over its world's particles only (by permanent id) with its walls, domain box
+  and machine flags, and its own energy account (its grain, its MuJoCo machine, its motors).
+  A trip in any world (``guards.action = "stop"``) stops the whole batch, naming the world's
+  scene, particle (its own id and frame) or body.
 
 What a batch does not do: the ``far_field``, ``sensors`` and ``recording`` effects (refused:
-run those groups sequentially), and the per-world energy, overlap and domain guards (the
-contact flags per world and the solver's neighbour-overflow and finiteness checks run; a trip
-stops the whole batch). Sequential and batched runs of one world agree to float rounding
+run those groups sequentially). Sequential and batched runs of one world agree to float rounding
 (the offsets change the last bits of positions; tests/test_batch.py).
 """
 
@@ -55,16 +58,6 @@ def _grain_effect(sim: Simulation) -> Any:
     from graindrill.coupling.effect import DemGrainEffect
 
     return next((e for e in sim.effects if isinstance(e, DemGrainEffect)), None)
-
-
-def detach_grain_guard(sim: Simulation) -> None:
-    """Take the dem effect's grain guard (energy, overlap, domain, contact lists) out of ``sim``'s
-    guards, as a batch does (also used by scripts/bench_batch.py so that its sequential runs do
-    the same guard work as the batched ones)."""
-    e = _grain_effect(sim)
-    g = sim.guards
-    g.checks = [c for c in g.checks if getattr(c, "__self__", None) is not e.guard]
-    g.step_hooks = [c for c in g.step_hooks if getattr(c, "__self__", None) is not e.guard]
 
 
 class BatchedGrain:
@@ -149,11 +142,12 @@ class BatchedGrain:
             self._join(s, e, w)
 
     def _join(self, sim: Simulation, e: Any, world: int) -> None:
-        """Make ``e`` (world ``world``'s dem effect) a view of the batch: its own solver and
-        guard go; what reads its state (the conveyor) reads the batch's."""
+        """Make ``e`` (world ``world``'s dem effect) a view of the batch: its own solver goes; its
+        guard now checks its world's particles, walls and machine in the batch; what reads its
+        state (the conveyor) reads the batch's."""
         e.batch, e.world, e.offset = self, world, self.offsets[world]
         e.solver, e.state, e.state_b, e.contact, e.driver = self.solver, self.state, self.state_b, self.contact, None
-        detach_grain_guard(sim)
+        e.guard.join_batch(self, world)
 
     def step(self) -> None:
         """The shared substeps of one MuJoCo step (after every world's ``begin_step``): upload
@@ -165,8 +159,8 @@ class BatchedGrain:
         self.grain_seconds += time.perf_counter() - t0
 
     def check(self) -> None:
-        """Neighbour overflow and non-finite positions anywhere in the batch (SimulationError)."""
-        self.solver.raise_on_overflow = True
+        """Non-finite positions anywhere in the batch (SimulationError); the worlds' guards
+        report the rest (neighbour overflow included)."""
         self.solver.check(self.state)
 
     def world_slice(self, world: int) -> slice:

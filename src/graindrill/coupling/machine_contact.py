@@ -117,6 +117,7 @@ class MachineContact:
             hi.append(v.max(axis=0))
         self.n_parts = len(parts)
         world_part_first = np.concatenate([[0], np.cumsum(counts)])
+        self.world_part_first = world_part_first.astype(np.int64)  # index of each world's first part
         part_local = (np.arange(self.n_parts) - world_part_first[pw]).astype(np.int32)
         self.part_body_np = key.astype(np.int32)  # the body slot of each part
         cb, first = np.unique(key, return_index=True)

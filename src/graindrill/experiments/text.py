@@ -343,8 +343,9 @@ def _batching(data: dict[str, Any]) -> str:
              "- per MuJoCo step: every world's controls and body poses, the shared DEM substeps once (one CUDA graph),",
              "  then every world takes its wrench and steps its MuJoCo (`run_worlds`).",
              "- Not batched: `far_field`, `sensors`, `recording` (`--rrd`) and RFT groups run sequentially (results.json",
-             "  says why per batch); the dem effect's energy/overlap/domain guard is off in a batch (the contact flags per",
-             "  world and the solver's overflow and finiteness checks run; a trip stops the whole batch).",
+             "  says why per batch).",
+             "- Guards: each world keeps its dem guard (energy, overlap, domain, contact lists), reducing over its own",
+             "  particles, walls and machine; a trip in one world stops the whole batch and names the world.",
              "- A world run in a batch equals its run alone to float rounding: bit for bit for world 0, 6e-17 m for",
              "  world 1 over 50 steps in float64 (tests/test_batch.py).", ""]
     bench = data.get("batch_bench") or {}

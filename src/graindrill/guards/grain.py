@@ -20,6 +20,7 @@ settling is a driver through ``PE``.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import TYPE_CHECKING, Any
 
 import mujoco
@@ -67,6 +68,22 @@ class GrainGuard:
         self._w_prev: np.ndarray | None = None
         self.e0: dict[str, float] | None = None
         self.last: dict[str, float] = {}
+        self.world = -1  # all particles; a world index once joined to a batch (join_batch)
+        self.world_of_pid = wp.zeros(1, dtype=wp.int32, device=dev)
+        self._pid0, self._offset = 0, np.zeros(3)  # a batch world's first permanent id and grain-frame offset
+
+    def join_batch(self, batch: Any, world: int) -> None:
+        """Guard world ``world`` of ``batch`` (a :class:`~graindrill.coupling.batch.BatchedGrain`):
+        its particles only (by permanent id), its walls and domain box moved by the world's
+        offset, its machine's contact flags; the energy baseline taken alone still holds (the
+        offset is horizontal, gravity vertical)."""
+        self.solver = batch.solver
+        self.solver.raise_on_overflow = False
+        self.world = world
+        self.world_of_pid = batch.contact.world_of_pid
+        off = np.asarray(batch.offsets[world], dtype=float)
+        self.box_lo, self.box_hi = self.box_lo + off, self.box_hi + off
+        self._pid0, self._offset = batch.first_pid[world], off
 
     # ---- per step: motor work ----
     def after_step(self, sim: Simulation) -> None:
@@ -104,7 +121,8 @@ class GrainGuard:
                 nl.count, nl.nbr, nl.mask, nl.spring,
                 sol.wall_kind, sol.n_walls, sol.wall_p, sol.wall_mat, sol.wall_mask, sol.wall_spring,
                 v3(*[float(c) for c in sol.gravity]), v3(*self.box_lo.tolist()), v3(*self.box_hi.tolist()),
-                sol.scalar(self.config.max_overlap), int(self.load is not None), load, self.acc, self.idx])
+                sol.scalar(self.config.max_overlap), int(self.load is not None), load,
+                self.world, s.pid, self.world_of_pid, self.acc, self.idx])
         return self.acc.numpy().copy(), self.idx.numpy().copy()
 
     def energy(self, sim: Simulation, acc: np.ndarray) -> dict[str, float]:
@@ -128,14 +146,17 @@ class GrainGuard:
         cfg, trips = self.config, []
         acc, idx = self.reduce()
         if idx[gk.IDX_NONFINITE]:
-            return [Trip("nonfinite_grain", self._particle(int(idx[gk.IDX_NONFINITE_FIRST])), float(idx[gk.IDX_NONFINITE]), 0.0,
+            where = self._particle(int(idx[gk.IDX_NONFINITE_FIRST]))
+            if self.world >= 0:
+                where = f"world {self.world} ({sim.scene.name}): {where}"
+            return [Trip("nonfinite_grain", where, float(idx[gk.IDX_NONFINITE]), 0.0,
                          "non-finite particles: lower grain.dt_safety (or grain.dt) or physics.timestep; check the contact parameters")]
         if idx[gk.IDX_OUTSIDE]:
             trips.append(Trip("domain", self._particle(int(idx[gk.IDX_OUTSIDE_FIRST])), float(idx[gk.IDX_OUTSIDE]), 0.0,
                               "particles left the domain (through a bin wall or beyond guards.domain_margin of the grid): "
                               "lower grain.dt_safety or physics.timestep, or enlarge the bin / guards.domain_margin",
                               "particles outside"))
-        f = self.effect.contact.take_flags()
+        f = self.effect.contact.take_flags(max(self.world, 0))
         ratio = float(acc[gk.ACC_MAX_OVERLAP])
         m_ratio, m_part = (int(f[FLAG_OVERLAP]) // 32) / OVERLAP_SCALE, int(f[FLAG_OVERLAP]) % 32
         self._note(sim, "overlap_grain", ratio)
@@ -162,6 +183,8 @@ class GrainGuard:
             trips.append(Trip("neighbor_overflow", f"a particle needing {int(nf[FLAG_MAX_NEEDED])} slots", float(nf[FLAG_OVERFLOW]),
                               0.0, f"neighbour pairs did not fit: raise grain.max_neighbors (now {self.solver.nl.capacity}, <= 32)"))
         trips += self._energy_trip(sim, acc)
+        if self.world >= 0:  # a batch: say which world
+            trips = [dataclasses.replace(t, where=f"world {self.world} ({sim.scene.name}): {t.where}") for t in trips]
         return trips
 
     def _energy_trip(self, sim: Simulation, acc: np.ndarray) -> list[Trip]:
@@ -189,14 +212,18 @@ class GrainGuard:
         sim.guards.note(name, value)
 
     def _particle(self, i: int) -> str:
-        """'particle <pid> at (x, y, z)' for array index ``i`` (reads one particle)."""
+        """'particle <pid> at (x, y, z)' for array index ``i`` (reads one particle; in a batch, the
+        world's own id and frame)."""
         s = self.effect.state
         if not 0 <= i < s.n:
             return "particle ?"
-        pid = int(s.pid[i:i + 1].numpy()[0])
-        x = s.x[i:i + 1].numpy()[0]
+        pid = int(s.pid[i:i + 1].numpy()[0]) - self._pid0
+        x = s.x[i:i + 1].numpy()[0] - self._offset
         return f"particle {pid} at ({x[0]:.4g}, {x[1]:.4g}, {x[2]:.4g}) m"
 
     def _part_body(self, sim: Simulation, part: int) -> str:
-        bid = int(self.effect.contact.part_body_np[part]) if part < self.effect.contact.n_parts else -1
+        """Name of the body of part ``part`` (its index within this guard's world)."""
+        c = self.effect.contact
+        g = int(c.world_part_first[max(self.world, 0)]) + part
+        bid = int(c.part_body_np[g]) % c.nbody if part < c.n_parts else -1
         return mujoco.mj_id2name(sim.model, mujoco.mjtObj.mjOBJ_BODY, bid) or "?"

@@ -15,6 +15,9 @@ the solver's arrays as they are after a step and accumulates, in ``acc_out`` (fl
 and in ``idx_out`` (int32) counts and the first (lowest index) offender of: non-finite
 position, velocity or spin (``IDX_NONFINITE``), a centre past a bin wall or outside the
 domain box (``IDX_OUTSIDE``), an overlap beyond ``max_overlap`` (``IDX_OVER``).
+
+With ``world >= 0`` (parallel worlds, :mod:`graindrill.coupling.batch`) only the particles
+whose permanent id belongs to that world (``world_of_pid[pid[i]] == world``) are counted.
 """
 
 import functools
@@ -80,10 +83,16 @@ def kernels(scalar: Any) -> SimpleNamespace:
         max_overlap: scalar,
         has_load: int,
         load_in: wp.array(dtype=scalar),
+        world: int,
+        pid_in: wp.array(dtype=wp.int32),
+        world_of_pid_in: wp.array(dtype=wp.int32),
         acc_out: wp.array(dtype=wp.float64),
         idx_out: wp.array(dtype=wp.int32),
     ):
         i = wp.tid()
+        if world >= 0:  # one world of a batch: the others' particles are theirs to check
+            if world_of_pid_in[pid_in[i]] != world:
+                return
         xi = x_in[i]
         vi = v_in[i]
         wi = w_in[i]
