@@ -161,3 +161,27 @@ def test_preset_errors_name_the_field():
     assert "preset" in str(e.value) and "fast" in str(e.value)
     with pytest.raises(InputError):
         scene_from_dict({"preset": 3})
+
+
+def test_sigterm_closes_a_run_like_ctrl_c(tmp_path):
+    """``timeout`` or a batch scheduler sends SIGTERM: the CLI exits with 130 and the outputs are
+    closed (summary.json written with ``complete: false``, the rows so far readable)."""
+    import json
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "o"
+    cmd = [sys.executable, "-m", "graindrill.cli", "run", "rigid_floor", "--set", "duration=1000", "--out", str(out), "--quiet"]
+    p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    ts = out / "timeseries.csv"
+    t0 = time.time()
+    while (not ts.exists() or len(ts.read_text().splitlines()) < 3) and time.time() - t0 < 120 and p.poll() is None:
+        time.sleep(0.2)
+    p.send_signal(signal.SIGTERM)
+    _, err = p.communicate(timeout=60)
+    assert p.returncode == 130, err
+    s = json.loads((out / "summary.json").read_text())
+    assert s["complete"] is False and s["sim_s"] > 0
+    assert len(ts.read_text().splitlines()) >= 3

@@ -2,7 +2,8 @@
 
 Bad input prints one line naming the field, its value and what is allowed, and exits
 with status 2 (no traceback). A run stopped by a guard exits with status 3; an
-interrupted run (Ctrl-C) exits with 130 after closing its outputs.
+interrupted run (Ctrl-C, or SIGTERM from ``timeout`` or a batch scheduler) exits with 130
+after closing its outputs (``summary.json`` then says ``"complete": false``).
 """
 
 from __future__ import annotations
@@ -107,8 +108,16 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+def _terminate(signum: int, frame: object) -> None:
+    raise KeyboardInterrupt  # closes the outputs as Ctrl-C does
+
+
 def main(argv: list[str] | None = None) -> int:
+    import signal
+
     argv = list(sys.argv[1:] if argv is None else argv)
+    if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
+        signal.signal(signal.SIGTERM, _terminate)
     try:
         if argv[:1] == ["bed"]:
             return _bed(argv[1:])
