@@ -67,7 +67,6 @@ class FullImplicitStep:
         nv = m.nv
         self.bodies = np.asarray(bodies, dtype=int)  # bodies that carry RFT elements
         self.jac = np.zeros((len(self.bodies), 6, nv))
-        self.J = np.zeros((nv, nv))
         self.qvel0 = np.zeros(nv)
         self.M = np.zeros((nv, nv))
         self.D = np.zeros((nv, nv))
@@ -86,27 +85,80 @@ class FullImplicitStep:
                                       float(m.actuator_gainprm[i, 0]), float(m.actuator_biasprm[i, 0]),
                                       float(m.actuator_biasprm[i, 1]), crange, -float(m.dof_damping[j]) + 0.5 * g * slope))
         self.servo_force = np.zeros(len(self.servo))
-        self.iterations = 0
+        self.blocks = np.zeros((m.nbody, 4, 3, 3), np.float32)
+        self.delta = np.zeros(nv)
+        self.bodies32 = self.bodies.astype(np.int32)
+        self.d_rows32, self.d_cols32 = self.d_rows.astype(np.int32), self.d_cols.astype(np.int32)
+        self._jac_views = [(int(b), self.jac[k, :3], self.jac[k, 3:]) for k, b in enumerate(self.bodies)]
+        self._kernel_data: mujoco.MjData | None = None
+        self._h = 0.0
+        self._iters = np.zeros(1, np.int32)
 
     def begin(self, d: mujoco.MjData, blocks: np.ndarray) -> None:
-        """Assemble ``J`` (nv, nv; N s/m, N s, N m s by dof) from ``blocks`` (nbody, 4, 3, 3): the
-        kernel's ``sum K, -K S, S K, -S K S`` per body; ``d`` has the step's start kinematics."""
+        """Take the bodies' COM Jacobians and the velocity at the step's start (``d`` has its
+        kinematics) and ``blocks`` (nbody, 4, 3, 3): the kernel's ``sum K, -K S, S K, -S K S`` per
+        body, from which the correction assembles ``J`` (:attr:`J`)."""
         m = self.m
-        for k, b in enumerate(self.bodies):
-            mujoco.mj_jacBodyCom(m, d, self.jac[k, :3], self.jac[k, 3:], int(b))
-        nb, nv = self.jac.shape[0], m.nv
-        H = blocks[self.bodies].reshape(nb, 2, 2, 3, 3).transpose(0, 1, 3, 2, 4).reshape(nb, 6, 6)
-        self.J = self.jac.reshape(nb * 6, nv).T @ (H @ self.jac).reshape(nb * 6, nv)
-        self.qvel0[:] = d.qvel
+        for b, jp, jr in self._jac_views:
+            mujoco.mj_jacBodyCom(m, d, jp, jr, b)
+        np.copyto(self.blocks, blocks)
+        np.copyto(self.qvel0, d.qvel)
+
+    @property
+    def J(self) -> np.ndarray:
+        """The RFT force's Jacobian (nv, nv; N s/m, N s, N m s by dof) of the last :meth:`begin`:
+        ``sum_b Jb^T H_b Jb``."""
+        nb, nv = self.jac.shape[0], self.m.nv
+        H = self.blocks[self.bodies].astype(np.float64).reshape(nb, 2, 2, 3, 3).transpose(0, 1, 3, 2, 4).reshape(nb, 6, 6)
+        return self.jac.reshape(nb * 6, nv).T @ (H @ self.jac).reshape(nb * 6, nv)
 
     def finish(self, d: mujoco.MjData) -> np.ndarray:
         """Correct ``qvel``, ``qpos`` (and the servos' ``actuator_force``) of the step MuJoCo
-        just took; returns the correction of ``qvel`` (nv,)."""
+        just took, in one compiled call (:func:`graindrill.rft.correction.correction_kernel`);
+        returns the correction of ``qvel`` (nv,), a view overwritten by the next step."""
+        if self._kernel_data is not d or self._h != self.m.opt.timestep:
+            self._bind(d)
+        mujoco.mj_fullM(self.m, d, self.M)
+        self._launch.launch()
+        mujoco.mj_integratePos(self.m, d.qpos, self.delta, self.m.opt.timestep)
+        return self.delta
+
+    def _bind(self, d: mujoco.MjData) -> None:
+        """Record the correction kernel's launch over ``d``'s arrays (read and written in place)."""
+        from graindrill.rft.correction import DirectLaunch, correction_kernel, host_array
+        from graindrill.warp_setup import init_warp
+
+        wp = init_warp("cpu")
+        f64, nv, ns = wp.float64, self.m.nv, len(self.servo)
+        par = np.array([[g, slope, lo, hi, gain, b0, b1, *(crange if crange else (0.0, 0.0)), float(crange is not None), kept]
+                        for _i, _j, g, slope, lo, hi, gain, b0, b1, crange, kept in self.servo_params]).reshape(ns, 11)
+        ints = np.array([(i, j) for i, j, *_ in self.servo_params], np.int32).reshape(ns, 2)
+        self._scratch = [np.zeros(s) for s in ((nv, nv), (nv, nv), (nv, nv), (6, nv), (4, nv), (max(ns, 1), 5))]
+        self._keep = (par, ints, self.d_rows32, self.d_cols32)
+        args = [host_array(self.M, f64), host_array(d.qDeriv, f64), host_array(self.d_rows32, wp.int32),
+                host_array(self.d_cols32, wp.int32), host_array(self.jac, f64), host_array(self.blocks, wp.mat33),
+                host_array(self.bodies32, wp.int32), host_array(d.qvel, f64), host_array(self.qvel0, f64), host_array(d.ctrl, f64),
+                host_array(d.actuator_length, f64), host_array(d.actuator_velocity, f64), host_array(d.actuator_force, f64),
+                wp.array(ints, dtype=wp.int32, device="cpu"), wp.array(par, dtype=f64, device="cpu"), f64(self.m.opt.timestep),
+                *(host_array(a, f64) for a in self._scratch), host_array(self.delta, f64), host_array(self.servo_force, f64),
+                host_array(self._iters, wp.int32)]
+        self._launch = DirectLaunch(wp.launch(correction_kernel, dim=1, inputs=args, device="cpu", record_cmd=True))
+        self._kernel_data, self._h = d, float(self.m.opt.timestep)
+
+    @property
+    def iterations(self) -> int:
+        """Active-set passes of the last correction."""
+        return int(self._iters[0])
+
+    def finish_numpy(self, d: mujoco.MjData) -> np.ndarray:
+        """:meth:`finish` in numpy (the reference the compiled call is tested against)."""
         m = self.m
         h = m.opt.timestep
         mujoco.mj_fullM(m, d, self.M)
-        self.D[self.d_rows, self.d_cols] = d.qDeriv
-        A = self.M - h * self.D
+        D = np.zeros((m.nv, m.nv))
+        D[self.d_rows, self.d_cols] = d.qDeriv
+        self.D = D
+        A = self.M - h * D
         dv1 = d.qvel - self.qvel0
         rhs = A @ dv1
         L = A - h * self.J
@@ -135,9 +187,9 @@ class FullImplicitStep:
             r0 = rhs0[j] - h * g * aforce[i]
             state = -1 if u <= lo else (1 if u >= hi else 0)
             rows.append([i, j, g, slope, lo, hi, u, diag, r0, state])
-        self.iterations = 0
+        self._iters[0] = 0
         for _ in range(2 * len(rows) + 2):
-            self.iterations += 1
+            self._iters[0] += 1
             for _i, j, g, slope, lo, hi, u, diag, r0, state in rows:
                 L[j, j] = diag - h * g * slope if state == 0 else diag
                 rhs[j] = r0 + h * g * (u if state == 0 else (lo if state < 0 else hi))
