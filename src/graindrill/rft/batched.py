@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from graindrill.rft.correction import DirectLaunch
 from graindrill.rft.stress import A00, A10, B01, B11, BM11, C01, C11, CM11, D10
 
 #: elements per batch (vector lanes)
@@ -325,6 +326,7 @@ class BatchedLaunch:
         self.cmd = wp.launch(batched_wrench_kernel, dim=len(ranges), device=device, record_cmd=True,
                              inputs=[self.geom, self.ranges, xpos, xmat, cvel, sub, ref, com, float(surface), float(zeta), float(lam),
                                      float(v_eps), float(lead), float(lift), float(shear), float(fd_step), self.acc, *outputs])
+        self.direct = DirectLaunch(self.cmd)
 
     def launch(self) -> None:
-        self.cmd.launch()
+        self.direct.launch()

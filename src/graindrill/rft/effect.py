@@ -43,6 +43,7 @@ from graindrill.kinematics import grain_wrench_columns
 from graindrill.machine.params import ROTOR_NAMES
 from graindrill.paths import scenes_dir
 from graindrill.rft.batched import BatchedLaunch
+from graindrill.rft.correction import DirectLaunch
 from graindrill.rft.elements import Elements, machine_elements, outer_pile_mask, triangles
 from graindrill.rft.implicit import FullImplicitStep, implicit_integrator
 from graindrill.rft.stress import FD_STEP, MODE_DIAGONAL, MODE_EXPLICIT, MODE_FULL, wrench_kernel
@@ -212,6 +213,8 @@ class RftWrench:
                                          FD_STEP * float(v_eps), (self.force, self.torque, self.wetted, self.outputs[6]))
             self.cmds[0] = self.batched
             self.slow.fill_(1)
+        # called through their entry points with the argument blocks built once (graindrill.rft.correction)
+        self.cmds = [DirectLaunch(c) if self.cpu and not isinstance(c, BatchedLaunch) else c for c in self.cmds]
         self.cmd = self.cmds[0]
         self.wrench = np.zeros((nbody, 6))
 
@@ -299,7 +302,7 @@ class RftGrainEffect(Effect):
                                  self.lift, m.body_rootid, shear_per_depth(cfg), hinge_axes(m), self.mode,
                                  jacobian_speed(cfg) if self.mode == MODE_FULL else math.inf,
                                  sources=dict(xpos=d.xpos, xmat=d.xmat, cvel=d.cvel, subtree_com=d.subtree_com, xipos=d.xipos))
-        self.full_step = FullImplicitStep(m, np.unique(el.body)) if self.mode == MODE_FULL else None
+        self.full_step = FullImplicitStep(m, np.unique(el.body), d) if self.mode == MODE_FULL else None
         self.kernel.multirate = self.mode == MODE_FULL and cfg.fast_every > 1
         self.base_damping = m.dof_damping.copy()
         self.free = [(int(m.jnt_bodyid[j]), int(m.jnt_dofadr[j])) for j in range(m.njnt) if m.jnt_type[j] == mujoco.mjtJoint.mjJNT_FREE]

@@ -58,9 +58,10 @@ def servo_actuators(m: mujoco.MjModel) -> np.ndarray:
 
 class FullImplicitStep:
     """Per step: :meth:`begin` before ``mj_step`` (the Jacobian from the kernel's body blocks
-    and the velocity at the step's start), :meth:`finish` after it (the correction)."""
+    and the velocity at the step's start), :meth:`finish` after it (the correction). With ``d``
+    the correction's launch is recorded over its arrays at once (else at the first finish)."""
 
-    def __init__(self, m: mujoco.MjModel, bodies: np.ndarray) -> None:
+    def __init__(self, m: mujoco.MjModel, bodies: np.ndarray, d: mujoco.MjData | None = None) -> None:
         if not implicit_integrator(m):
             raise ValueError("the full-Jacobian RFT step needs MuJoCo's implicitfast or implicit integrator")
         self.m = m
@@ -93,6 +94,8 @@ class FullImplicitStep:
         self._kernel_data: mujoco.MjData | None = None
         self._h = 0.0
         self._iters = np.zeros(1, np.int32)
+        if d is not None:  # record the correction's launch now (loading its compiled module takes milliseconds)
+            self._bind(d)
 
     def begin(self, d: mujoco.MjData, blocks: np.ndarray) -> None:
         """Take the bodies' COM Jacobians and the velocity at the step's start (``d`` has its
