@@ -104,8 +104,9 @@ def grain_wrench_columns(sim: Simulation, wrench: np.ndarray, row: dict[str, flo
 
     row["grain_force_axial"] = float(wrench[1:, :3].sum(axis=0) @ sim.f0)
     d = sim.data
+    hinge_ids = getattr(sim, "hinge_ids", None)
     for r in ROTOR_NAMES:
         bid = sim.body_ids[r]
-        jid = mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge")
+        jid = hinge_ids[r] if hinge_ids is not None else mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge")
         axis = d.xmat[bid].reshape(3, 3) @ sim.model.jnt_axis[jid]
         row[f"{r}_grain_torque"] = float(wrench[bid, 3:] @ axis)

@@ -28,7 +28,9 @@ class TimeseriesWriter:
         self.rows = 0
 
     def write(self, row: dict[str, float]) -> None:
-        self._csv.writerow([_fmt(row.get(c, math.nan)) for c in self.columns])
+        get, nan = row.get, math.nan
+        self._csv.writerow([(("nan" if v != v else f"{v:.9g}") if isinstance(v, float) else str(v))
+                            for v in [get(c, nan) for c in self.columns]])  # _fmt, inlined
         self._fh.flush()
         self.rows += 1
 

@@ -51,6 +51,7 @@ class Simulation:
         self.body_ids = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("shell", *ROTOR_NAMES)}
         self.actuator_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{r}_motor") for r in ROTOR_NAMES])
         joint_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge") for r in ROTOR_NAMES]
+        self.hinge_ids = dict(zip(ROTOR_NAMES, joint_ids))  # rotor name -> its hinge joint id
         self.rotor_dof = np.array([m.jnt_dofadr[j] for j in joint_ids])
         free = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "shell_free")
         self.free_qpos = int(m.jnt_qposadr[free])
@@ -182,9 +183,10 @@ class Runner:
         twist = twist_about_x(sim.q0, q)
         self.roll += wrap_pi(twist - self.last_twist)
         self.last_twist = twist
-        heading, pitch = heading_pitch(sim.forward_axis())
+        fwd = sim.forward_axis()
+        heading, pitch = heading_pitch(fwd)
         speeds = sim.rotor_speeds()
-        v_ax = sim.axial_speed()
+        v_ax = float(d.qvel[sim.free_dof:sim.free_dof + 3] @ fwd)  # sim.axial_speed() without a second rotmat
         screw_omega = float(np.mean(speeds[:4]))
         row = {"t": sim.time, "x": d.qpos[sim.free_qpos], "y": d.qpos[sim.free_qpos + 1], "z": d.qpos[sim.free_qpos + 2],
                "qw": q[0], "qx": q[1], "qy": q[2], "qz": q[3], "heading_deg": heading, "pitch_deg": pitch,
