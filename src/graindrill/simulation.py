@@ -29,6 +29,8 @@ from graindrill.outputs import TimeseriesWriter, write_json_atomic
 from graindrill.scene import Scene
 
 SCREWS = ROTOR_NAMES[:4]
+#: least wall time (s) between two rewrites of the running summary.json (every 5 % of the run, at most this often)
+SUMMARY_MIN_WALL_S = 0.5
 
 
 class Simulation:
@@ -253,6 +255,7 @@ class Runner:
         if not hasattr(self, "t0"):
             self.t0 = time.perf_counter()
         write_json_atomic(self.out_dir / "summary.json", self._summary(0.0, False))
+        self.last_summary = time.perf_counter()
         first = self._row()
         self.ts.write(first)
         self._accumulate_drive(first)
@@ -267,7 +270,10 @@ class Runner:
             if self.progress:
                 self.progress.update(sim.time, time.perf_counter() - self.t0)
         if k % self.summary_every == 0:
-            write_json_atomic(self.out_dir / "summary.json", self._summary(time.perf_counter() - self.t0, False))
+            now = time.perf_counter()
+            if now - self.last_summary >= SUMMARY_MIN_WALL_S:  # a short run does not rewrite it 20 times a second
+                self.last_summary = now
+                write_json_atomic(self.out_dir / "summary.json", self._summary(now - self.t0, False))
 
     def finish(self, complete: bool) -> dict[str, Any]:
         """Close the outputs and write the final summary (also after a stop); returns it."""
