@@ -202,3 +202,37 @@ def test_default_step_agrees_with_a_fine_step_in_hard_cases(tmp_path, monkeypatc
     (v0, a0), (v1, a1) = out[5e-4], out[default]
     assert v0 > 0.005
     assert abs(v1 / v0 - 1) < 0.03 and abs(a1 - a0) < 0.1, out
+
+
+def test_compiled_correction_matches_the_numpy_reference(tmp_path, monkeypatch):
+    """The correction in one warp call (graindrill.rft.correction) gives the numpy reference's
+    qvel, qpos, servo forces and active-set passes, to rounding, through the rotors' start (the
+    servos saturate: more than one pass); the recorded launches are called directly."""
+    import copy
+
+    monkeypatch.setenv("GRAINDRILL_CACHE", str(tmp_path / "cache"))
+    from graindrill.simulation import Simulation
+
+    sim = Simulation(short_scene(2e-3))
+    eff, d = sim.effects[0], sim.data
+    fs = eff.full_step
+    assert fs._launch._call is not None and eff.kernel.batched.direct._call is not None
+    passes = []
+    for _ in range(150):
+        sim.begin_step()
+        eff.before_step(sim)
+        sim.backend.step()
+        ref = copy.copy(d)
+        dq_ref = fs.finish_numpy(ref).copy()
+        it_ref = fs.iterations
+        dq = fs.finish(d)
+        passes.append(fs.iterations)
+        assert fs.iterations == it_ref
+        scale = max(1.0, float(np.abs(ref.qvel).max()))
+        np.testing.assert_allclose(dq, dq_ref, rtol=0, atol=1e-10 * scale)
+        np.testing.assert_allclose(d.qvel, ref.qvel, rtol=0, atol=1e-10 * scale)
+        np.testing.assert_allclose(d.qpos, ref.qpos, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(d.actuator_force, ref.actuator_force, rtol=1e-10, atol=1e-9)
+        sim.time += sim.model.opt.timestep
+        sim.steps += 1
+    assert max(passes) > 1
