@@ -29,6 +29,8 @@ from graindrill.outputs import TimeseriesWriter, write_json_atomic
 from graindrill.scene import Scene
 
 SCREWS = ROTOR_NAMES[:4]
+#: least wall time (s) between two rewrites of the running summary.json (every 5 % of the run, at most this often)
+SUMMARY_MIN_WALL_S = 0.5
 
 
 class Simulation:
@@ -51,6 +53,7 @@ class Simulation:
         self.body_ids = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("shell", *ROTOR_NAMES)}
         self.actuator_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{r}_motor") for r in ROTOR_NAMES])
         joint_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge") for r in ROTOR_NAMES]
+        self.hinge_ids = dict(zip(ROTOR_NAMES, joint_ids))  # rotor name -> its hinge joint id
         self.rotor_dof = np.array([m.jnt_dofadr[j] for j in joint_ids])
         free = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "shell_free")
         self.free_qpos = int(m.jnt_qposadr[free])
@@ -182,9 +185,10 @@ class Runner:
         twist = twist_about_x(sim.q0, q)
         self.roll += wrap_pi(twist - self.last_twist)
         self.last_twist = twist
-        heading, pitch = heading_pitch(sim.forward_axis())
+        fwd = sim.forward_axis()
+        heading, pitch = heading_pitch(fwd)
         speeds = sim.rotor_speeds()
-        v_ax = sim.axial_speed()
+        v_ax = float(d.qvel[sim.free_dof:sim.free_dof + 3] @ fwd)  # sim.axial_speed() without a second rotmat
         screw_omega = float(np.mean(speeds[:4]))
         row = {"t": sim.time, "x": d.qpos[sim.free_qpos], "y": d.qpos[sim.free_qpos + 1], "z": d.qpos[sim.free_qpos + 2],
                "qw": q[0], "qx": q[1], "qy": q[2], "qz": q[3], "heading_deg": heading, "pitch_deg": pitch,
@@ -251,6 +255,7 @@ class Runner:
         if not hasattr(self, "t0"):
             self.t0 = time.perf_counter()
         write_json_atomic(self.out_dir / "summary.json", self._summary(0.0, False))
+        self.last_summary = time.perf_counter()
         first = self._row()
         self.ts.write(first)
         self._accumulate_drive(first)
@@ -265,7 +270,10 @@ class Runner:
             if self.progress:
                 self.progress.update(sim.time, time.perf_counter() - self.t0)
         if k % self.summary_every == 0:
-            write_json_atomic(self.out_dir / "summary.json", self._summary(time.perf_counter() - self.t0, False))
+            now = time.perf_counter()
+            if now - self.last_summary >= SUMMARY_MIN_WALL_S:  # a short run does not rewrite it 20 times a second
+                self.last_summary = now
+                write_json_atomic(self.out_dir / "summary.json", self._summary(now - self.t0, False))
 
     def finish(self, complete: bool) -> dict[str, Any]:
         """Close the outputs and write the final summary (also after a stop); returns it."""
