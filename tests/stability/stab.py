@@ -88,7 +88,8 @@ def grain_energy(solver: Any, state: Any) -> dict[str, float]:
         state.x, state.v, state.w, state.radius, state.mass, state.inertia, state.material, solver.pairs, solver.table.n,
         nl.count, nl.nbr, nl.mask, nl.spring, solver.wall_kind, solver.n_walls, solver.wall_p, solver.wall_mat,
         solver.wall_mask, solver.wall_spring, v3(*[float(c) for c in solver.gravity]), v3(-1e9, -1e9, -1e9), v3(1e9, 1e9, 1e9),
-        solver.scalar(1e9), 0, wp.zeros(1, dtype=solver.scalar, device=solver.device), acc, idx])
+        solver.scalar(1e9), 0, wp.zeros(1, dtype=solver.scalar, device=solver.device),
+        -1, state.pid, wp.zeros(1, dtype=wp.int32, device=solver.device), acc, idx])  # all worlds
     a = acc.numpy()
     return {"ke": float(a[gk.ACC_KE_T] + a[gk.ACC_KE_R]), "pe": float(a[gk.ACC_PE]), "elastic": float(a[gk.ACC_ELASTIC]),
             "max_overlap": float(a[gk.ACC_MAX_OVERLAP]), "nonfinite": int(idx.numpy()[gk.IDX_NONFINITE])}

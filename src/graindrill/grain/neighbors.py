@@ -191,53 +191,84 @@ def kernels(scalar: Any) -> SimpleNamespace:
         c = cell_of(xi, lower, inv_cell, dims)
         n_old = old_count_in[i]
         m_old = old_mask_in[i]
-        cnt = int(0)  # noqa: UP018 (warp: a typed, mutable loop variable)
+        # one sweep over the 27 cells; with touch_first the touching pairs fill the slots from the
+        # front and the others from the back (in reverse), then the back block is moved behind the
+        # front one in discovery order: the list of two sweeps (touching first) at the cost of one
+        n_t = int(0)  # noqa: UP018 (warp: a typed, mutable loop variable) listed at the front
+        n_b = int(0)  # noqa: UP018 listed at the back
+        cnt = int(0)  # noqa: UP018 all found (> capacity: overflow)
         mask = int(0)  # noqa: UP018 (warp: a typed, mutable loop variable)
-        for sweep in range(1 + touch_first):  # touching pairs first: the step kernel's warps diverge less
-            for dz in range(-1, 2):
-                cz = c[2] + dz
-                if cz < 0 or cz >= dims[2]:
+        for dz in range(-1, 2):
+            cz = c[2] + dz
+            if cz < 0 or cz >= dims[2]:
+                continue
+            for dy in range(-1, 2):
+                cy = c[1] + dy
+                if cy < 0 or cy >= dims[1]:
                     continue
-                for dy in range(-1, 2):
-                    cy = c[1] + dy
-                    if cy < 0 or cy >= dims[1]:
+                for dx in range(-1, 2):
+                    cx = c[0] + dx
+                    if cx < 0 or cx >= dims[0]:
                         continue
-                    for dx in range(-1, 2):
-                        cx = c[0] + dx
-                        if cx < 0 or cx >= dims[0]:
+                    lin = (cz * dims[1] + cy) * dims[0] + cx
+                    st = start_in[lin]
+                    if st < 0:
+                        continue
+                    key = _spread(cx) | (_spread(cy) << 1) | (_spread(cz) << 2)
+                    if keys_in[st] != key:
+                        continue  # stale entry: the cell is empty now
+                    for k in range(st, end_in[lin]):
+                        j = k
+                        if reordered == 0:
+                            j = ids_in[k]
+                        if j == i:
                             continue
-                        lin = (cz * dims[1] + cy) * dims[0] + cx
-                        st = start_in[lin]
-                        if st < 0:
-                            continue
-                        key = _spread(cx) | (_spread(cy) << 1) | (_spread(cz) << 2)
-                        if keys_in[st] != key:
-                            continue  # stale entry: the cell is empty now
-                        for k in range(st, end_in[lin]):
-                            j = k
-                            if reordered == 0:
-                                j = ids_in[k]
-                            if j == i:
-                                continue
-                            d = x_in[j] - xi
-                            rsum = ri + radius_in[j]
-                            reach = rsum + skin
-                            d2 = wp.dot(d, d)
-                            take = d2 < reach * reach
-                            if touch_first != 0:
-                                take = take and ((d2 < rsum * rsum) == (sweep == 0))
-                            if take:
-                                if cnt < capacity:
-                                    nbr_out[cnt, i] = j
+                        d = x_in[j] - xi
+                        rsum = ri + radius_in[j]
+                        reach = rsum + skin
+                        d2 = wp.dot(d, d)
+                        if d2 < reach * reach:
+                            if cnt < capacity:
+                                slot = n_t
+                                if touch_first != 0 and d2 >= rsum * rsum:
+                                    slot = capacity - 1 - n_b
+                                    n_b += 1
+                                else:
+                                    n_t += 1
+                                nbr_out[slot, i] = j
+                                if m_old != 0:
                                     for so in range(n_old):
                                         if old_nbr_in[so, i] == j:
                                             if (m_old & (1 << so)) != 0:
-                                                spring_out[cnt, i] = old_spring_in[so, i]
-                                                mask = mask | (1 << cnt)
-                                cnt += 1
-        if cnt > capacity:
-            wp.atomic_add(flags_out, FLAG_OVERFLOW, cnt - capacity)
-        wp.atomic_max(flags_out, FLAG_MAX_NEEDED, cnt)
+                                                spring_out[slot, i] = old_spring_in[so, i]
+                                                mask = mask | (1 << slot)
+                                            break
+                            cnt += 1
+        if n_b > 0:  # the back block, slots [capacity - n_b, capacity) in reverse: to [n_t, n_t + n_b) in order
+            lo = capacity - n_b
+            for q in range(n_b // 2):  # reverse it in place
+                a = lo + q
+                b = capacity - 1 - q
+                ja = nbr_out[a, i]
+                nbr_out[a, i] = nbr_out[b, i]
+                nbr_out[b, i] = ja
+                bit_a = (mask >> a) & 1
+                bit_b = (mask >> b) & 1
+                if bit_a != 0 or bit_b != 0:
+                    sa = spring_out[a, i]
+                    spring_out[a, i] = spring_out[b, i]
+                    spring_out[b, i] = sa
+                    mask = (mask & ~((1 << a) | (1 << b))) | (bit_b << a) | (bit_a << b)
+            if lo > n_t:  # shift it down behind the front block (destinations below sources: ascending is safe)
+                for q in range(n_b):
+                    src = lo + q
+                    dst = n_t + q
+                    nbr_out[dst, i] = nbr_out[src, i]
+                    bit = (mask >> src) & 1
+                    mask = mask & ~(1 << src)
+                    if bit != 0:
+                        spring_out[dst, i] = spring_out[src, i]
+                        mask = mask | (1 << dst)
         count_out[i] = wp.min(cnt, capacity)
         mask_out[i] = mask
         xref_out[i] = xi
