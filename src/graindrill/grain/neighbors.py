@@ -197,7 +197,6 @@ def kernels(scalar: Any) -> SimpleNamespace:
         n_t = int(0)  # noqa: UP018 (warp: a typed, mutable loop variable) listed at the front
         n_b = int(0)  # noqa: UP018 listed at the back
         cnt = int(0)  # noqa: UP018 all found (> capacity: overflow)
-        mask = int(0)  # noqa: UP018 (warp: a typed, mutable loop variable)
         for dz in range(-1, 2):
             cz = c[2] + dz
             if cz < 0 or cz >= dims[2]:
@@ -229,22 +228,14 @@ def kernels(scalar: Any) -> SimpleNamespace:
                         d2 = wp.dot(d, d)
                         if d2 < reach * reach:
                             if cnt < capacity:
-                                slot = n_t
                                 if touch_first != 0 and d2 >= rsum * rsum:
-                                    slot = capacity - 1 - n_b
+                                    nbr_out[capacity - 1 - n_b, i] = j
                                     n_b += 1
                                 else:
+                                    nbr_out[n_t, i] = j
                                     n_t += 1
-                                nbr_out[slot, i] = j
-                                if m_old != 0:
-                                    for so in range(n_old):
-                                        if old_nbr_in[so, i] == j:
-                                            if (m_old & (1 << so)) != 0:
-                                                spring_out[slot, i] = old_spring_in[so, i]
-                                                mask = mask | (1 << slot)
-                                            break
                             cnt += 1
-        if n_b > 0:  # the back block, slots [capacity - n_b, capacity) in reverse: to [n_t, n_t + n_b) in order
+        if n_b > 0:  # the back block, slots [capacity - n_b, capacity) in reverse, to [n_t, n_t + n_b) in order
             lo = capacity - n_b
             for q in range(n_b // 2):  # reverse it in place
                 a = lo + q
@@ -252,23 +243,20 @@ def kernels(scalar: Any) -> SimpleNamespace:
                 ja = nbr_out[a, i]
                 nbr_out[a, i] = nbr_out[b, i]
                 nbr_out[b, i] = ja
-                bit_a = (mask >> a) & 1
-                bit_b = (mask >> b) & 1
-                if bit_a != 0 or bit_b != 0:
-                    sa = spring_out[a, i]
-                    spring_out[a, i] = spring_out[b, i]
-                    spring_out[b, i] = sa
-                    mask = (mask & ~((1 << a) | (1 << b))) | (bit_b << a) | (bit_a << b)
-            if lo > n_t:  # shift it down behind the front block (destinations below sources: ascending is safe)
-                for q in range(n_b):
-                    src = lo + q
-                    dst = n_t + q
-                    nbr_out[dst, i] = nbr_out[src, i]
-                    bit = (mask >> src) & 1
-                    mask = mask & ~(1 << src)
-                    if bit != 0:
-                        spring_out[dst, i] = spring_out[src, i]
-                        mask = mask | (1 << dst)
+            for q in range(n_b):  # shift it down (each destination below its source: ascending is safe)
+                nbr_out[n_t + q, i] = nbr_out[lo + q, i]
+        # carry the springs of the pairs that touched: each old touching neighbour looked up in the new list
+        n_new = n_t + n_b
+        mask = int(0)  # noqa: UP018 (warp: a typed, mutable loop variable)
+        if m_old != 0:
+            for so in range(n_old):
+                if (m_old & (1 << so)) != 0:
+                    jo = old_nbr_in[so, i]
+                    for s in range(n_new):
+                        if nbr_out[s, i] == jo:
+                            spring_out[s, i] = old_spring_in[so, i]
+                            mask = mask | (1 << s)
+                            break
         count_out[i] = wp.min(cnt, capacity)
         mask_out[i] = mask
         xref_out[i] = xi
