@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Runs the project's GPU work on the lent machine (see ../shared/devgpu/README.md for the
-# two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench benchvar batch reference profile sweep stability tradeoff)
+# two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench benchvar batch rebuild reference profile sweep stability tradeoff)
 # Results are written under $W (/tmp/gout) and packed into $OUT/results.tgz after every stage, so
 # that a stage stopped at its limit leaves the earlier ones (the device returns at most 8 files).
 # The 6 mm runs use G x 0.01 and a MuJoCo step (REF_H) of 4 DEM steps at 0.2 T_R (the bed's settling step).
@@ -26,6 +26,11 @@ for stage in "$@"; do
         --json "$OUT/bench_variants.json" 2>&1 | tail -12 ;;
     batch)  # parallel worlds against sequential runs (issue 10)
       timeout ${BATCH_TIMEOUT:-300} python3 scripts/bench_batch.py --device cuda ${BATCH_ARGS:-} --json "$OUT/bench_batch_cuda.json" 2>&1 | tail -12 ;;
+    rebuild)  # neighbour rebuild kernels on a settled lattice bed, per skin; A/B of the list build if OLD_NEIGHBORS is a file
+      for skin in ${REBUILD_SKINS:-0.1}; do
+        timeout ${REBUILD_TIMEOUT:-200} python3 scripts/bench_rebuild.py --device cuda --n ${REBUILD_N:-1340000} --skin $skin \
+          ${OLD_NEIGHBORS:+--old-neighbors "$OLD_NEIGHBORS"} --json "$OUT/rebuild_skin$skin.json" 2>&1 | grep -v "^Module\|^Warp" | tail -30
+      done ;;
     reference)
       timeout ${REF_TIMEOUT:-540} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
         --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1; tail -6 "$OUT/reference.log" ;;

@@ -22,3 +22,19 @@ def test_bench_grain_test_mode(tmp_path):
     assert row["bandwidth_bound"] == 3.35e12 / row["bytes_compulsory"]
     comp, _ = mod.bytes_per_particle_step(4, 10.0, 6.0)
     assert comp == (4 * 12 + 3 * 4 + 16) + 3 * 12 + 40 + 144
+
+
+def test_bench_rebuild_ab_mode(tmp_path):
+    """scripts/bench_rebuild.py on a small settled bed, A/B against a copy of the current
+    neighbors module: both builds give the same lists (the comparison can tell them apart:
+    it compares counts, ids, masks and the carried springs), and every phase is timed."""
+    script = SCRIPT.parent / "bench_rebuild.py"
+    spec = importlib.util.spec_from_file_location("bench_rebuild", script)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    old = SCRIPT.parent.parent / "src" / "graindrill" / "grain" / "neighbors.py"
+    out = tmp_path / "rebuild.json"
+    assert mod.main(["--n", "3000", "--settle", "40", "--repeat", "2", "--old-neighbors", str(old), "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["lists_identical"] is True and data["mean_neighbors"] > 3.0
+    assert data["rebuild_ms"] > 0 and data["two_steps_ms"] > 0 and data["build_old_ms"] > 0
