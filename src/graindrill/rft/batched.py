@@ -18,7 +18,7 @@ import numpy as np
 import warp as wp
 
 from graindrill.rft.correction import DirectLaunch
-from graindrill.rft.stress import A00, A10, B01, B11, BM11, C01, C11, CM11, D10
+from graindrill.rft.stress import alphas_lanes
 
 #: elements per batch (vector lanes)
 LANES = 16
@@ -110,10 +110,7 @@ def traction16(nx: vec16, ny: vec16, nz: vec16, fx: vec16, fy: vec16, vx: vec16,
     c2b = wp.cw_mul(nz2 - nx2, icp2)
     sgam = -hz
     cgam = hl
-    az = (lift * (A00 * one + A10 * c2b) + B11 * (wp.cw_mul(s2b, cgam) + wp.cw_mul(c2b, sgam)) + B01 * sgam
-          + BM11 * (wp.cw_mul(c2b, sgam) - wp.cw_mul(s2b, cgam)))
-    axx = (C11 * (wp.cw_mul(c2b, cgam) - wp.cw_mul(s2b, sgam)) + C01 * cgam + CM11 * (wp.cw_mul(c2b, cgam) + wp.cw_mul(s2b, sgam))
-           + D10 * s2b)
+    az, axx = alphas_lanes(lift, one, s2b, c2b, sgam, cgam)
     px = lsel(inplane, -wp.cw_mul(axx, rx), zero)
     py = lsel(inplane, -wp.cw_mul(axx, ry), zero)
     pz = lsel(inplane, az, zero)

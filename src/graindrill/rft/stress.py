@@ -67,6 +67,8 @@ and its force is ``sigma * area``. In the plane (``n_t = 0``), leading, above ``
 without saturation this is exactly the 2D formula.
 """
 
+from typing import Any
+
 import numpy as np
 import warp as wp
 
@@ -110,6 +112,17 @@ def alphas_trig(s2b: float, c2b: float, sgam: float, cgam: float, xc: wp.vec3, e
     az = (lift * (A00 + A10 * c2b) + B11 * (s2b * cgam + c2b * sgam) + B01 * sgam + BM11 * (c2b * sgam - s2b * cgam))
     ax = C11 * (c2b * cgam - s2b * sgam) + C01 * cgam + CM11 * (c2b * cgam + s2b * sgam) + D10 * s2b
     return ax * xc + az * ez
+
+@wp.func
+def alphas_lanes(lift: float, one: Any, s2b: Any, c2b: Any, sgam: Any, cgam: Any):
+    """:func:`alphas_trig`'s (alpha_z, alpha_x) for lanes of elements (``one``, ``s2b``, ... are
+    vectors of lanes: vec4 here, vec16 in :mod:`graindrill.rft.batched`)."""
+    az = (lift * (A00 * one + A10 * c2b) + B11 * (wp.cw_mul(s2b, cgam) + wp.cw_mul(c2b, sgam)) + B01 * sgam
+          + BM11 * (wp.cw_mul(c2b, sgam) - wp.cw_mul(s2b, cgam)))
+    axx = (C11 * (wp.cw_mul(c2b, cgam) - wp.cw_mul(s2b, sgam)) + C01 * cgam + CM11 * (wp.cw_mul(c2b, cgam) + wp.cw_mul(s2b, sgam))
+           + D10 * s2b)
+    return az, axx
+
 
 
 @wp.func
@@ -305,10 +318,7 @@ def traction_lanes(n: wp.vec3, v: wp.vec3, ze: float, zeta: float, v_eps: float,
     c2b = wp.cw_mul(cb, cb) - wp.cw_mul(sb, sb)
     sgam = -hz
     cgam = hl
-    az = (lift * (A00 * one + A10 * c2b) + B11 * (wp.cw_mul(s2b, cgam) + wp.cw_mul(c2b, sgam)) + B01 * sgam
-          + BM11 * (wp.cw_mul(c2b, sgam) - wp.cw_mul(s2b, cgam)))
-    axx = (C11 * (wp.cw_mul(c2b, cgam) - wp.cw_mul(s2b, sgam)) + C01 * cgam + CM11 * (wp.cw_mul(c2b, cgam) + wp.cw_mul(s2b, sgam))
-           + D10 * s2b)
+    az, axx = alphas_lanes(lift, one, s2b, c2b, sgam, cgam)
     px = lane_sel(inplane, -wp.cw_mul(axx, rx), zero)
     py = lane_sel(inplane, -wp.cw_mul(axx, ry), zero)
     pz = lane_sel(inplane, az, zero)
