@@ -1,13 +1,14 @@
 """Neighbour-list rebuild cost on a settled lattice bed: each rebuild kernel timed, and the
-list build against an older ``neighbors.py`` (A/B, same arrays, lists compared).
+list build against an older ``neighbors.py`` (A/B, same arrays, lists and flags compared).
 
     python scripts/bench_rebuild.py --device cuda --n 1000000 [--old-neighbors OLD.py] --json out/rebuild.json
 
 The bed (``lattice_bed``, 6 mm +-10 %) settles for ``--settle`` steps so that pairs touch; then
 ``--repeat`` forced rebuilds are timed (wall, synchronised) with warp's per-launch timing
 (CUDA events on CUDA), next to the same number of plain steps. With ``--old-neighbors`` the
-old module's ``build`` kernel runs on the same inputs before each new build, and the two
-lists (count, neighbour ids, mask, carried springs) must agree exactly.
+old module's ``build`` kernel runs on the same inputs, and the two lists (count, neighbour
+ids, mask, carried springs, reference positions) and flags (overflow, largest count needed)
+must agree exactly.
 """
 
 from __future__ import annotations
@@ -29,6 +30,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--settle", type=int, default=300)
     ap.add_argument("--repeat", type=int, default=5)
     ap.add_argument("--skin", type=float, default=0.1)
+    ap.add_argument("--max-neighbors", type=int, default=20, help="slots per particle (small: A/B under overflow)")
     ap.add_argument("--old-neighbors", default=None)
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
@@ -44,7 +46,8 @@ def main(argv: list[str] | None = None) -> int:
     table = soybean_table()
     a = GrainState.from_numpy(x, r, density=table.materials[0].density, device=args.device)
     b = a.twin()
-    sol = DemSolver(DemSolver.Config(device=args.device, skin=args.skin), table, box, a)
+    sol = DemSolver(DemSolver.Config(device=args.device, skin=args.skin, max_neighbors=args.max_neighbors), table, box, a)
+    sol.raise_on_overflow = args.max_neighbors >= 20  # a small capacity overflows on purpose
     a = sol.simulate(a, b, args.settle)
     b = a.twin() if a is not b else b
     dev = sol.device
@@ -104,13 +107,18 @@ def main(argv: list[str] | None = None) -> int:
                 launch()
             wp.synchronize_device(dev)
             result[f"build_{tag}_ms"] = (time.perf_counter() - t) / args.repeat * 1e3
+            for f in o[5:]:
+                f.zero_()
+            launch()  # once more on zeroed flags: overflow and largest count needed compared as well
             cnt, nb, m, sp = (o[0].numpy(), o[1].numpy(), o[2].numpy(), o[3].numpy())
             keep = np.arange(nl.capacity)[:, None] < cnt[None, :]
             bits = ((m[None, :] >> np.arange(nl.capacity)[:, None]) & 1).astype(bool) & keep
-            outs[tag] = (cnt, np.where(keep, nb, -1), m, np.where(bits[..., None], sp, 0.0))
+            flags = o[5].numpy()
+            outs[tag] = (cnt, np.where(keep, nb, -1), m, np.where(bits[..., None], sp, 0.0), flags[1:3], o[4].numpy())
         same = all(np.array_equal(u, v) for u, v in zip(outs["old"], outs["new"]))
         result["lists_identical"] = bool(same)
         result["mean_neighbors"] = float(outs["new"][0].mean())
+        result["overflow"], result["max_needed"] = (int(v) for v in outs["new"][4])
         print(f"build kernel: old {result['build_old_ms']:.3f} ms, new {result['build_new_ms']:.3f} ms "
               f"(x{result['build_old_ms'] / result['build_new_ms']:.2f}); lists identical: {same}; "
               f"{result['mean_neighbors']:.2f} neighbours per particle")

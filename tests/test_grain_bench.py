@@ -38,3 +38,8 @@ def test_bench_rebuild_ab_mode(tmp_path):
     data = json.loads(out.read_text())
     assert data["lists_identical"] is True and data["mean_neighbors"] > 3.0
     assert data["rebuild_ms"] > 0 and data["two_steps_ms"] > 0 and data["build_old_ms"] > 0
+    # under overflow (3 slots for about 6 neighbours) the flags are compared too
+    assert mod.main(["--n", "3000", "--settle", "40", "--repeat", "1", "--max-neighbors", "3", "--old-neighbors", str(old),
+                     "--json", str(out)]) == 0
+    data = json.loads(out.read_text())
+    assert data["lists_identical"] is True and data["overflow"] > 0 and data["max_needed"] > 3

@@ -227,13 +227,16 @@ def kernels(scalar: Any) -> SimpleNamespace:
                         reach = rsum + skin
                         d2 = wp.dot(d, d)
                         if d2 < reach * reach:
-                            if cnt < capacity:
-                                if touch_first != 0 and d2 >= rsum * rsum:
-                                    nbr_out[capacity - 1 - n_b, i] = j
-                                    n_b += 1
-                                else:
+                            touching = touch_first == 0 or d2 < rsum * rsum
+                            if n_t + n_b == capacity and touching and n_b > 0:
+                                n_b -= 1  # full: a touching pair evicts the latest other one (as two sweeps keep them)
+                            if n_t + n_b < capacity:
+                                if touching:
                                     nbr_out[n_t, i] = j
                                     n_t += 1
+                                else:
+                                    nbr_out[capacity - 1 - n_b, i] = j
+                                    n_b += 1
                             cnt += 1
         if n_b > 0:  # the back block, slots [capacity - n_b, capacity) in reverse, to [n_t, n_t + n_b) in order
             lo = capacity - n_b
@@ -257,6 +260,10 @@ def kernels(scalar: Any) -> SimpleNamespace:
                             spring_out[s, i] = old_spring_in[so, i]
                             mask = mask | (1 << s)
                             break
+        if cnt > capacity:
+            wp.atomic_add(flags_out, FLAG_OVERFLOW, cnt - capacity)
+        if cnt > flags_out[FLAG_MAX_NEEDED]:  # a plain read first: most threads skip the contended atomic
+            wp.atomic_max(flags_out, FLAG_MAX_NEEDED, cnt)
         count_out[i] = wp.min(cnt, capacity)
         mask_out[i] = mask
         xref_out[i] = xi
