@@ -191,6 +191,7 @@ class FullImplicitStep:
             state = -1 if u <= lo else (1 if u >= hi else 0)
             rows.append([i, j, g, slope, lo, hi, u, diag, r0, state])
         self._iters[0] = 0
+        w_last = [0.0] * len(rows)
         for _ in range(2 * len(rows) + 2):
             self._iters[0] += 1
             for _i, j, g, slope, lo, hi, u, diag, r0, state in rows:
@@ -199,7 +200,7 @@ class FullImplicitStep:
             dv = np.linalg.solve(L, rhs)
             dvl = dv.tolist()
             changed = False
-            for row in rows:
+            for k, row in enumerate(rows):
                 slope, lo, hi, u, state = row[3], row[4], row[5], row[6], row[9]
                 w = u + slope * dvl[row[1]]
                 new = state
@@ -207,16 +208,14 @@ class FullImplicitStep:
                     new = 1 if w > hi else (-1 if w < lo else 0)
                 elif (state > 0 and w < hi) or (state < 0 and w > lo):
                     new = 0
-                row.append(w)
+                w_last[k] = w
                 if new != state:
                     row[9] = new
                     changed = True
             if not changed:
                 break
-            for row in rows:
-                del row[10:]
-        for k, row in enumerate(rows):
-            f = min(max(row[-1], row[4]), row[5])
+        for k, row in enumerate(rows):  # the last pass's unclamped force, clamped (also if the set did not settle)
+            f = min(max(w_last[k], row[4]), row[5])
             self.servo_force[k] = f
             d.actuator_force[row[0]] = f
         return dv
