@@ -35,7 +35,7 @@ for stage in "$@"; do
       timeout ${REF_TIMEOUT:-540} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
         --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1; tail -6 "$OUT/reference.log" ;;
     profile)  # the split during the drive (PROF_START s), per neighbour skin in PROF_SKINS
-      for skin in ${PROF_SKINS:-0.1 0.2 0.3}; do
+      for skin in ${PROF_SKINS:-0.1 0.15 0.2}; do
         timeout ${PROF_TIMEOUT:-300} python3 scripts/profile_run.py reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
           --set physics.timestep=${REF_H:-1.465e-4} --set grain.skin=$skin --start ${PROF_START:-0.3} --steps 100 --json "$OUT/profile_skin$skin.json" 2>&1 | tail -9
       done
