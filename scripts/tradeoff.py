@@ -73,7 +73,7 @@ def build_ladder(diameters: list[float], moduli: list[float], bins: list[float],
         ("f64", "precision", "float64", ['grain.precision="float64"']),
     ]
     ladder += [(f"bin{b:g}", "bin size", f"{b:g} m", [f"grain.size=[{b}, {b}]"]) for b in bins]
-    ladder.append(("rft", "grain model", "RFT (0.5 ms step)", ["@default_rft"]))
+    ladder.append(("rft", "grain model", "RFT (default_rft, 2 ms step)", ["@default_rft"]))
     ladder += [(f"preset_{p}", "preset", p, [f'preset="{p}"']) for p in ("balanced", "fast")]  # accurate = reference
     return ladder
 
