@@ -138,7 +138,9 @@ def part_contact(
         delta = r + d
         if d > r:
             wp.atomic_add(flags_out, fbase + FLAG_DEEP, 1)
-    wp.atomic_max(flags_out, fbase + FLAG_OVERLAP, wp.min(int(delta / r * type(r)(OVERLAP_SCALE)), 1048575) * 32 + p)
+    packed = wp.min(int(delta / r * type(r)(OVERLAP_SCALE)), 1048575) * 32 + p
+    if packed > flags_out[fbase + FLAG_OVERLAP]:  # a plain read first: most contacts skip the contended atomic
+        wp.atomic_max(flags_out, fbase + FLAG_OVERLAP, packed)
     n = wp.quat_rotate(q, n_local)
     c = X + wp.quat_rotate(q, cp)
     arm = c - xi
