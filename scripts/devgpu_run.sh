@@ -43,7 +43,7 @@ for stage in "$@"; do
         > "$OUT/best_skin" 2>/dev/null && echo "fastest skin: $(cat "$OUT/best_skin")" ;;
     sweep)
       for rpm in 180 240; do
-        timeout ${SWEEP_TIMEOUT:-200} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
+        timeout ${SWEEP_TIMEOUT:-280} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
           --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1; tail -3 "$OUT/sweep_$rpm.log"
       done ;;
     stability)  # the full cases; the record is appended per bound, so a stage stopped at its limit keeps the cases run
