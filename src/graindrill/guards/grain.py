@@ -143,13 +143,16 @@ class GrainGuard:
 
     # ---- the check ----
     def check(self, sim: Simulation) -> list[Trip]:
+        trips = self._trips(sim)
+        if self.world >= 0:  # a batch: say which world
+            trips = [dataclasses.replace(t, where=f"world {self.world} ({sim.scene.name}): {t.where}") for t in trips]
+        return trips
+
+    def _trips(self, sim: Simulation) -> list[Trip]:
         cfg, trips = self.config, []
         acc, idx = self.reduce()
         if idx[gk.IDX_NONFINITE]:
-            where = self._particle(int(idx[gk.IDX_NONFINITE_FIRST]))
-            if self.world >= 0:
-                where = f"world {self.world} ({sim.scene.name}): {where}"
-            return [Trip("nonfinite_grain", where, float(idx[gk.IDX_NONFINITE]), 0.0,
+            return [Trip("nonfinite_grain", self._particle(int(idx[gk.IDX_NONFINITE_FIRST])), float(idx[gk.IDX_NONFINITE]), 0.0,
                          "non-finite particles: lower grain.dt_safety (or grain.dt) or physics.timestep; check the contact parameters")]
         if idx[gk.IDX_OUTSIDE]:
             trips.append(Trip("domain", self._particle(int(idx[gk.IDX_OUTSIDE_FIRST])), float(idx[gk.IDX_OUTSIDE]), 0.0,
@@ -183,8 +186,6 @@ class GrainGuard:
             trips.append(Trip("neighbor_overflow", f"a particle needing {int(nf[FLAG_MAX_NEEDED])} slots", float(nf[FLAG_OVERFLOW]),
                               0.0, f"neighbour pairs did not fit: raise grain.max_neighbors (now {self.solver.nl.capacity}, <= 32)"))
         trips += self._energy_trip(sim, acc)
-        if self.world >= 0:  # a batch: say which world
-            trips = [dataclasses.replace(t, where=f"world {self.world} ({sim.scene.name}): {t.where}") for t in trips]
         return trips
 
     def _energy_trip(self, sim: Simulation, acc: np.ndarray) -> list[Trip]:
