@@ -61,6 +61,18 @@ def closest_on_face(mesh: wp.uint64, face: int, u: wp.float32, v: wp.float32, p:
 
 
 @wp.func
+def carried_pose(x0: Any, q0: Any, v: Any, w: Any, t: Any):
+    """A body's pose ``t`` seconds into the MuJoCo step, carried from its start (origin ``x0``,
+    orientation ``q0``) at constant origin velocity ``v`` and angular velocity ``w`` (world):
+    (``x0 + v t``, ``exp(w t) q0``)."""
+    q = q0
+    ang = wp.length(w) * t
+    if ang > type(t)(0.0):
+        q = wp.mul(wp.quat_from_axis_angle(wp.normalize(w), ang), q0)
+    return x0 + v * t, q
+
+
+@wp.func
 def segment_distance(x: Any, a: Any, b: Any):
     """Distance from ``x`` to the segment ``a``-``b``."""
     ab = b - a
@@ -232,18 +244,11 @@ def kernels(scalar: Any) -> SimpleNamespace:
                 continue
             b = cbody_in[k]
             wb = body_w_in[b]
-            ang = wp.length(wb) * tau
-            q = body_q0_in[b]
-            if ang > zero:
-                q = wp.mul(wp.quat_from_axis_angle(wp.normalize(wb), ang), q)
-            X = body_x0_in[b] + body_v_in[b] * tau
+            X, q = carried_pose(body_x0_in[b], body_q0_in[b], body_v_in[b], wb, tau)
             local = wp.quat_rotate_inv(q, xi - X)
             # moments about the centre of mass where the backend applies xfrc_applied (at com_tau into the step)
-            qc = body_q0_in[b]
-            ang_c = wp.length(wb) * com_tau
-            if ang_c > zero:
-                qc = wp.mul(wp.quat_from_axis_angle(wp.normalize(wb), ang_c), qc)
-            com_ref = body_x0_in[b] + body_v_in[b] * com_tau + wp.quat_rotate(qc, body_com_in[b])
+            Xc, qc = carried_pose(body_x0_in[b], body_q0_in[b], body_v_in[b], wb, com_tau)
+            com_ref = Xc + wp.quat_rotate(qc, body_com_in[b])
             for p in range(cbody_first_in[k], cbody_first_in[k + 1]):
                 pl = part_local_in[p]
                 hit, f, tq, rl = part_contact(

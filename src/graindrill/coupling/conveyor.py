@@ -36,6 +36,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import warp as wp
 
+from graindrill.coupling.contact_kernels import carried_pose
 from graindrill.effects import Effect
 from graindrill.errors import InputError
 
@@ -72,11 +73,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         i = wp.tid()
         zero = scalar(0.0)
         wb = body_w_in[body]
-        q = body_q0_in[body]
-        ang = wp.length(wb) * tau
-        if ang > zero:
-            q = wp.mul(wp.quat_from_axis_angle(wp.normalize(wb), ang), q)
-        X = body_x0_in[body] + body_v_in[body] * tau
+        X, q = carried_pose(body_x0_in[body], body_q0_in[body], body_v_in[body], wb, tau)
         xi = x_in[i]
         local = wp.quat_rotate_inv(q, xi - X)
         if wp.abs(local[0]) > half_length:
