@@ -41,11 +41,14 @@ for stage in "$@"; do
       done
       python3 -c "import json,glob; r=[json.load(open(f)) for f in glob.glob('$OUT/profile_skin*.json')]; print(min(r, key=lambda j: j['wall_per_mujoco_step_s'])['skin'])" \
         > "$OUT/best_skin" 2>/dev/null && echo "fastest skin: $(cat "$OUT/best_skin")" ;;
-    sweep)
-      for rpm in 180 240; do
+    sweep)  # SWEEP_PAR=1: the rpms run at once on the one GPU (their wall times then are not solo figures)
+      for rpm in ${SWEEP_RPMS:-180 240}; do
         timeout ${SWEEP_TIMEOUT:-280} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-          --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1; tail -3 "$OUT/sweep_$rpm.log"
-      done ;;
+          --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1 &
+        [ "${SWEEP_PAR:-0}" = 1 ] || wait
+      done
+      wait
+      for rpm in ${SWEEP_RPMS:-180 240}; do tail -3 "$OUT/sweep_$rpm.log"; done ;;
     stability)  # the full cases; the record is appended per bound, so a stage stopped at its limit keeps the cases run
       GRAINDRILL_STABILITY_RECORD="$OUT/stability_record.jsonl" GRAINDRILL_STABILITY_DEVICE=cuda timeout ${STAB_TIMEOUT:-540} \
         python3 -m pytest tests/stability -q -m gpu -p no:cacheprovider -o addopts="-ra" --durations=0 ${STAB_K:+-k "$STAB_K"} \

@@ -10,7 +10,7 @@ import pytest
 
 from graindrill.errors import InputError
 from graindrill.rft.effect import MAX_FULL_TIMESTEP, Elements, RftWrench
-from graindrill.rft.stress import FD_STEP, MODE_FULL
+from graindrill.rft.wrench import FD_STEP, MODE_FULL
 
 
 def short_scene(dt: float, extra: list[str] = ()):

@@ -1,7 +1,7 @@
 """The CPU wrench kernel of the full-Jacobian step: 16 elements per SIMD batch.
 
-The same tractions, forces and Jacobian blocks as :func:`graindrill.rft.stress.wrench_kernel` in
-:data:`~graindrill.rft.stress.MODE_FULL` with every element in the Jacobian (the default), with
+The same tractions, forces and Jacobian blocks as :func:`graindrill.rft.wrench.wrench_kernel` in
+:data:`~graindrill.rft.wrench.MODE_FULL` with every element in the Jacobian (the default), with
 the arithmetic across *elements*: each quantity of an element is one lane of a 16-wide vector
 (:data:`vec16`), so the compiler turns the lane code (branches as selections, as in
 :func:`graindrill.rft.stress.traction_lanes`) into SIMD instructions over 16 elements at once,
@@ -164,7 +164,7 @@ def batched_wrench_kernel(geom: wp.array2d(dtype=vec16), ranges: wp.array(dtype=
                           blocks: wp.array2d(dtype=wp.mat33)):
     """Thread ``i`` takes the batches ``ranges[i][0] ... ranges[i][1]`` of body ``ranges[i][2]``;
     ``geom[batch]`` holds the batch's body-frame centroids x, y, z (m), normals x, y, z and areas
-    (m^2). Inputs as :func:`graindrill.rft.stress.wrench_kernel`'s (MuJoCo's float64 arrays; the
+    (m^2). Inputs as :func:`graindrill.rft.wrench.wrench_kernel`'s (MuJoCo's float64 arrays; the
     linear part of ``cvel`` at ``vref[ref[body]]``); adds each element's force (N), its moment
     about ``com[body]`` (N m), its loaded area (m^2) and its blocks ``K, -K S, S K, -S K S`` (``K``
     the secant over ``fd_step`` m/s of ``df/dv``, N s/m) to its body's ``force``, ``torque``,

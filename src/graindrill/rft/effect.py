@@ -5,7 +5,7 @@ Elements are the triangles of each part's watertight body-frame mesh from
 centroid, area, outward normal and MuJoCo body id, held on the device. Per MuJoCo step the
 bodies' poses and velocities (MuJoCo's ``xpos``, ``xmat``, ``cvel``, consistent with qpos,
 qvel; read in place on the CPU) go to one warp kernel
-(:func:`graindrill.rft.stress.wrench_kernel`) that computes every element's traction and
+(:func:`graindrill.rft.wrench.wrench_kernel`) that computes every element's traction and
 reduces force and moment per body, and the wrench goes into MuJoCo's ``xfrc_applied`` (force
 at the body's centre of mass, moment about it, world frame).
 
@@ -46,7 +46,7 @@ from graindrill.rft.batched import BatchedLaunch
 from graindrill.rft.correction import DirectLaunch
 from graindrill.rft.elements import Elements, machine_elements, outer_pile_mask, triangles
 from graindrill.rft.implicit import FullImplicitStep, implicit_integrator
-from graindrill.rft.stress import FD_STEP, MODE_DIAGONAL, MODE_EXPLICIT, MODE_FULL, wrench_kernel
+from graindrill.rft.wrench import FD_STEP, MODE_DIAGONAL, MODE_EXPLICIT, MODE_FULL, wrench_kernel
 
 CALIBRATION_FILE = "rft_calibration.json"
 #: elements per kernel thread on the CPU (one per thread on CUDA)
@@ -272,7 +272,7 @@ class RftWrench:
         """Of the last :meth:`compute` (zero unless built with :data:`MODE_FULL`): per body the
         blocks ``sum K, -K S, S K, -S K S`` (nbody, 4, 3, 3) of the derivative of its wrench
         (force N, moment about its COM N m; world) with respect to its twist (COM velocity m/s,
-        angular velocity rad/s; world), see :func:`graindrill.rft.stress.wrench_kernel`."""
+        angular velocity rad/s; world), see :func:`graindrill.rft.wrench.wrench_kernel`."""
         return self.out[6]
 
 

@@ -8,7 +8,7 @@ replaces ``dv1`` by the step that also takes, at the step's end,
 - the RFT force linearised in the generalised velocity: ``F(v_n) + J (v_{n+1} - v_n)`` with
   ``J = sum_b Jb^T H_b Jb`` (``Jb``: body ``b``'s 6 x nv Jacobian of ``(v_com, omega)``, world;
   ``H_b``: the 6x6 derivative of its RFT wrench with respect to that twist, summed by the
-  kernel :func:`graindrill.rft.stress.wrench_kernel` over the body's elements), and
+  kernel :func:`graindrill.rft.wrench.wrench_kernel` over the body's elements), and
 - the motors' torque-limited velocity servos (``force = clamp(kv (ctrl - qdot), lo, hi)``)
   implicitly *with* their saturation: MuJoCo drops a clamped actuator's derivative and steps
   its force explicitly, and a light rotor at a limit then jumps past its target by
