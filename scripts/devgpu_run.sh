@@ -49,9 +49,9 @@ for stage in "$@"; do
       done
       wait
       for rpm in ${SWEEP_RPMS:-180 240}; do tail -3 "$OUT/sweep_$rpm.log"; done ;;
-    stability)  # the full cases; the record is appended per bound, so a stage stopped at its limit keeps the cases run
+    stability)  # the full cases (STAB_TESTS: node ids, run in that order); the record is appended per bound, so a stage stopped at its limit keeps the cases run
       GRAINDRILL_STABILITY_RECORD="$OUT/stability_record.jsonl" GRAINDRILL_STABILITY_DEVICE=cuda timeout ${STAB_TIMEOUT:-540} \
-        python3 -m pytest tests/stability -q -m gpu -p no:cacheprovider -o addopts="-ra" --durations=0 ${STAB_K:+-k "$STAB_K"} \
+        python3 -m pytest ${STAB_TESTS:-tests/stability} -q -m gpu -p no:cacheprovider -o addopts="-ra" --durations=0 ${STAB_K:+-k "$STAB_K"} \
         > "$OUT/stability.log" 2>&1; tail -15 "$OUT/stability.log" ;;
     tradeoff)  # the 6 mm ladder (resumable: rerun the stage on the same warm machine to go on)
       timeout ${TRADE_TIMEOUT:-540} python3 scripts/tradeoff.py --gpu-ladder --wall-cost --out "$OUT/tradeoff" --base reference --card "$CARD" \
