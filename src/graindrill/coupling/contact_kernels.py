@@ -12,6 +12,7 @@ from typing import Any
 
 import warp as wp
 
+from graindrill.coupling.band_reject import BAND_WIDTH, band_clear
 from graindrill.grain import contact
 from graindrill.grain.materials import PAIR_WIDTH
 
@@ -101,6 +102,8 @@ def part_contact(
     mesh: wp.uint64,
     lo: wp.vec3f,
     hi: wp.vec3f,
+    kind: int,
+    band: Any,
     vb: Any,
     com_ref: Any,
     dt: Any,
@@ -116,10 +119,12 @@ def part_contact(
 ):
     """Contact of particle ``i`` (centre ``xi``, radius ``r``; ``local`` in the body frame)
     with part ``p`` of body ``b`` at pose (``q``, ``X``), angular velocity ``wb``, origin
-    velocity ``vb``; ``com_ref`` (world) is the body's centre of mass where the backend applies
-    the wrench. Updates the particle's history slot of this part and the body's wrench
-    accumulators (body slot ``b``) and its world's flags (from ``fbase``); returns (hit, force on i,
-    torque on i about its centre, rolling magnitude). ``p`` is the part's index in its world."""
+    velocity ``vb``; ``lo``, ``hi`` the part's body-frame box (m), ``kind`` its ``KIND_*`` and
+    ``band`` its band record (:func:`graindrill.coupling.band_reject.part_record`); ``com_ref``
+    (world) is the body's centre of mass where the backend applies the wrench. Updates the
+    particle's history slot of this part and the body's wrench accumulators (body slot ``b``) and
+    its world's flags (from ``fbase``); returns (hit, force on i, torque on i about its centre,
+    rolling magnitude). ``p`` is the part's index in its world."""
     zero = type(r)(0.0)
     z3 = type(xi)(zero, zero, zero)
     rf = wp.float32(r)
@@ -127,6 +132,8 @@ def part_contact(
     if lf[0] < lo[0] - rf or lf[1] < lo[1] - rf or lf[2] < lo[2] - rf:
         return int(0), z3, z3, zero
     if lf[0] > hi[0] + rf or lf[1] > hi[1] + rf or lf[2] > hi[2] + rf:
+        return int(0), z3, z3, zero
+    if band_clear(local, r, kind, band):  # conservative: skips only queries that would find no contact
         return int(0), z3, z3, zero
     res = wp.mesh_query_point_sign_normal(mesh, lf, wp.float32(2.0) * rf)
     if not res.result:
@@ -181,6 +188,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
     vec3 = wp.types.vector(3, scalar)
     quat = wp.types.quaternion(dtype=scalar)
     pvec = wp.types.vector(PAIR_WIDTH, scalar)
+    bvec = wp.types.vector(BAND_WIDTH, scalar)
 
     @wp.kernel(module="unique", enable_backward=False)
     def machine_contact(
@@ -199,6 +207,8 @@ def kernels(scalar: Any) -> SimpleNamespace:
         part_mat_in: wp.array(dtype=wp.int32),
         part_lo_in: wp.array(dtype=wp.vec3f),
         part_hi_in: wp.array(dtype=wp.vec3f),
+        part_kind_in: wp.array(dtype=wp.int32),
+        part_band_in: wp.array(dtype=bvec),
         part_local_in: wp.array(dtype=wp.int32),
         cbody_in: wp.array(dtype=wp.int32),
         cbody_first_in: wp.array(dtype=wp.int32),
@@ -253,8 +263,8 @@ def kernels(scalar: Any) -> SimpleNamespace:
                 pl = part_local_in[p]
                 hit, f, tq, rl = part_contact(
                     i, pl, b, xi, r, local, q, X, wb, v_in[i], w_in[i], mass_in[i], pairs_in[material_in[i] * n_mat + part_mat_in[p]],
-                    part_mesh_in[p], part_lo_in[p], part_hi_in[p], body_v_in[b], com_ref, dt, weight, clamp, n_slots,
-                    slot_part, slot_spring, body_force_out, body_torque_out, flags_out, fbase)
+                    part_mesh_in[p], part_lo_in[p], part_hi_in[p], part_kind_in[p], part_band_in[p], body_v_in[b], com_ref, dt, weight,
+                    clamp, n_slots, slot_part, slot_spring, body_force_out, body_torque_out, flags_out, fbase)
                 if hit != 0:
                     f_acc = f_acc + f
                     t_acc = t_acc + tq
@@ -312,4 +322,5 @@ def kernels(scalar: Any) -> SimpleNamespace:
                     clear = 0
         clear_out[i] = clear
 
-    return SimpleNamespace(machine_contact=machine_contact, permute_slots=permute_slots, overlap_mask=overlap_mask, vec3=vec3, quat=quat)
+    return SimpleNamespace(machine_contact=machine_contact, permute_slots=permute_slots, overlap_mask=overlap_mask, vec3=vec3, quat=quat,
+                           bvec=bvec)

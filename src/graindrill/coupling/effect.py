@@ -124,7 +124,7 @@ class DemGrainEffect(Effect):
         for body in sorted(("shell", *ROTOR_NAMES), key=lambda b: sim.body_ids[b]):
             bid = sim.body_ids[body]
             for part in solids[body].parts:
-                parts.append({"vertices": part.vertices, "faces": part.faces, "body": bid, "material": steel})
+                parts.append({"vertices": part.vertices, "faces": part.faces, "body": bid, "material": steel, "helix": part.helix})
         self.parts = parts  # body-frame meshes, kept for a batch (graindrill.coupling.batch) to build its contact from
         self.batch: Any = None  # the BatchedGrain this world's grain lives in (None: its own solver)
         self.world = 0

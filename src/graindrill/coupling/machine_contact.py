@@ -8,8 +8,10 @@ source of geometry), held as a ``wp.Mesh``. Per DEM substep, one kernel per part
 1. carries every body's pose from the start of the MuJoCo step through the substep:
    ``X(tau) = X0 + v tau``, ``q(tau) = exp(w tau) q0`` (``v`` the body origin's velocity,
    ``w`` its angular velocity, both world frame);
-2. transforms the particle into each body frame, rejects by the part's bounding box, and
-   queries the part's mesh (signed, angle-weighted pseudo-normal) for the closest point;
+2. transforms the particle into each body frame, rejects by the part's bounding box, its
+   radial band about the body x axis and, for a helicoid blade, the band about its sheet (exact,
+   conservative bounds: :mod:`.band_reject`), and queries the part's mesh (signed,
+   angle-weighted pseudo-normal) for the closest point;
 3. applies the shared Hertz-Mindlin law (:func:`graindrill.grain.contact.hertz_mindlin`)
    with the grain-steel (or grain-conveyor) pair, R* = R_i, m* = m_i (the body is rigid
    and much heavier), the body's contact-point velocity ``v + w x (c - X)``, and a
@@ -33,6 +35,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
+from graindrill.coupling.band_reject import BAND_WIDTH, KIND_HELICOID, KIND_MESH, part_record
 from graindrill.coupling.contact_kernels import (  # noqa: F401 (FLAG_* re-exported for the guards)
     FLAG_CONTACTS,
     FLAG_DEEP,
@@ -88,7 +91,9 @@ class MachineContact:
                  scalar: Any, device: Any, slots: int = 4, clamp: bool = False,
                  nworld: int = 1, world_of_pid: "np.ndarray | None" = None) -> None:
         """``parts``: dicts with ``vertices`` (V,3) and ``faces`` (F,3) in the body frame, ``body``
-        (MuJoCo body id), ``material`` (material-table id) and optionally ``world`` (default 0).
+        (MuJoCo body id), ``material`` (material-table id), optionally ``world`` (default 0) and
+        ``helix`` (the part's :class:`~graindrill.machine.geometry.Helix` for a helicoid blade,
+        enabling the reject by the band about its sheet; None or absent: box and radial band only).
         ``slots``: history slots per particle. ``world_of_pid``: (n_particles,) world of each
         permanent particle id (needed when ``nworld > 1``)."""
         if nworld < 1:
@@ -135,6 +140,12 @@ class MachineContact:
         self.part_mat = wp.array(np.array([p["material"] for p in parts], dtype=np.int32), dtype=wp.int32, **z)
         self.part_lo = wp.array(np.array(lo), dtype=wp.vec3f, **z)
         self.part_hi = wp.array(np.array(hi), dtype=wp.vec3f, **z)
+        kind = np.array([KIND_MESH if p.get("helix") is None else KIND_HELICOID for p in parts], dtype=np.int32)
+        band = np.zeros((self.n_parts, BAND_WIDTH))
+        for j, part in enumerate(parts):
+            band[j] = part_record(part["vertices"], part["faces"], part.get("helix"))
+        self.part_kind = wp.array(kind, dtype=wp.int32, **z)  # KIND_* of each part
+        self.part_band = wp.array(band.astype(np.float32 if scalar == wp.float32 else np.float64), dtype=self.k.bvec, **z)
         nslot = nworld * nbody
         self.poses = BodyPoses(nslot, scalar, device)
         self._host = {"x0": np.zeros((nslot, 3)), "q0": np.tile([1.0, 0.0, 0.0, 0.0], (nslot, 1)),
@@ -173,7 +184,7 @@ class MachineContact:
         wp.launch(self.k.machine_contact, dim=state.n, device=self.device, inputs=[
             state.x, state.v, state.w, state.radius, state.mass, state.material, state.pid, self.world_of_pid, self.nworld,
             solver.pairs, solver.table.n,
-            self.part_mesh, self.part_mat, self.part_lo, self.part_hi, self.part_local,
+            self.part_mesh, self.part_mat, self.part_lo, self.part_hi, self.part_kind, self.part_band, self.part_local,
             self.cbody, self.cbody_first_w, self.world_cbody_first_w, self.cap_a, self.cap_b, self.cap_r,
             self.poses.x0, self.poses.q0, self.poses.v, self.poses.w, self.poses.com,
             self.scalar(self.tau), self.scalar(self.com_tau), self.scalar(dt), self.scalar(self.weight), self.clamp, self.n_slots,
