@@ -622,3 +622,26 @@ def test_profile_script_splits_a_coupled_step(grain_cache, tmp_path):
     assert r["rebuilds_per_substep"] >= 0 and r["start_s"] == 0.0
     assert sum(phases.values()) <= 1.05 * r["eager_wall_per_mujoco_step_s"]
     assert r["n_particles"] > 100 and r["particle_steps_per_s"] > 0
+
+
+def test_machine_contact_bench_band_rejects_change_nothing(grain_cache, tmp_path):
+    """scripts/bench_machine_contact.py on the buried short machine just after the screws start:
+    one launch of the contact kernel with the band rejects, with the radial band only and with
+    none gives the same outputs bit for bit (forces, wrench sums, slots, flags), with contacts
+    present; every setting is timed."""
+    import importlib.util
+    import json as _json
+
+    spec = importlib.util.spec_from_file_location("bench_machine_contact",
+                                                  os.path.join(os.path.dirname(__file__), "..", "scripts", "bench_machine_contact.py"))
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    sets = [f"grain.{k}={_json.dumps(v)}" for k, v in BED.items()] + [f"machine.{k}={v}" for k, v in SHORT.items()]
+    sets += ["physics.timestep=4e-4", "pose.depth=0.06"]
+    out = tmp_path / "bench.json"
+    rc = mod.main(["default", *sum((["--set", s] for s in sets), []), "--start", "0.29", "--launches", "2", "--reps", "1",
+                   "--json", str(out)])
+    r = _json.loads(out.read_text())
+    assert rc == 0 and all(r["identical"].values())
+    assert r["contacts"] > 10 and r["particles"] > 100 and r["start_s"] >= 0.29
+    assert all(v > 0 for v in r["ms_per_launch"].values())
