@@ -43,7 +43,7 @@ for stage in "$@"; do
         > "$OUT/best_skin" 2>/dev/null && echo "fastest skin: $(cat "$OUT/best_skin")" ;;
     sweep)  # SWEEP_PAR=1: the rpms run at once on the one GPU (their wall times then are not solo figures)
       for rpm in ${SWEEP_RPMS:-180 240}; do
-        timeout ${SWEEP_TIMEOUT:-280} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
+        timeout ${SWEEP_TIMEOUT:-$([ "${SWEEP_PAR:-0}" = 1 ] && echo 540 || echo 280)} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
           --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1 &
         [ "${SWEEP_PAR:-0}" = 1 ] || wait
       done
