@@ -38,15 +38,18 @@ from graindrill.simulation import Simulation
 SETTINGS = ("bands", "radial", "none")
 
 
+def written(mc: Any, st: Any) -> tuple[Any, ...]:
+    """Every array the contact kernel writes (the guard flags last)."""
+    return st.force_ext, st.torque_ext, st.roll_ext, mc.body_force, mc.body_torque, mc.slot_part, mc.slot_spring, mc.flags
+
+
 def outputs(mc: Any, st: Any) -> list[np.ndarray]:
     """Host copies of everything the contact kernel writes."""
-    return [a.numpy().copy() for a in (st.force_ext, st.torque_ext, st.roll_ext, mc.body_force, mc.body_torque,
-                                       mc.slot_part, mc.slot_spring, mc.flags)]
+    return [a.numpy().copy() for a in written(mc, st)]
 
 
 def restore(mc: Any, st: Any, saved: list[np.ndarray]) -> None:
-    for a, v in zip((st.force_ext, st.torque_ext, st.roll_ext, mc.body_force, mc.body_torque, mc.slot_part, mc.slot_spring, mc.flags),
-                    saved):
+    for a, v in zip(written(mc, st), saved):
         a.assign(v)
 
 
@@ -70,13 +73,15 @@ def main(argv: list[str] | None = None) -> int:
         sim.step()
     reach_s = time.perf_counter() - t0
     mc, st, solver, dt = grain.contact, grain.state, grain.solver, grain.dt
-    kind0, band0 = mc.part_kind.numpy().copy(), mc.part_band.numpy().copy()
-    off = band0.copy()
+    band0 = mc.part_band.numpy().copy()
+    radial = band0.copy()
+    radial[:, 2] = 0.0  # lead 0: no blade, the radial band only
+    off = radial.copy()
     off[:, 5], off[:, 6] = -1.0e3, 1.0e3  # radial band (-1 km, 1 km): never rejects
+    records = {"bands": band0, "radial": radial, "none": off}
 
     def use(setting: str) -> None:
-        mc.part_kind.assign(kind0 if setting == "bands" else np.zeros_like(kind0))
-        mc.part_band.assign(off if setting == "none" else band0)
+        mc.part_band.assign(records[setting])
 
     saved = outputs(mc, st)
     result: dict[str, Any] = {"scene": args.scene, "overrides": args.set, "start_s": sim.time, "particles": st.n,
@@ -89,7 +94,7 @@ def main(argv: list[str] | None = None) -> int:
         wp.synchronize_device(mc.device)
         got[s] = outputs(mc, st)
     result["identical"] = {s: bool(all(np.array_equal(a, b) for a, b in zip(got[s], got["none"]))) for s in SETTINGS}
-    result["contacts"] = int(got["none"][7][FLAG_CONTACTS] - saved[7][FLAG_CONTACTS])  # world 0, one launch
+    result["contacts"] = int(got["none"][-1][FLAG_CONTACTS] - saved[-1][FLAG_CONTACTS])  # world 0, one launch
     times: dict[str, list[float]] = {s: [] for s in SETTINGS}
     for _ in range(args.reps):
         for s in SETTINGS:

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from graindrill.coupling.band_reject import KIND_HELICOID, KIND_MESH, band_clear, part_record
+from graindrill.coupling.band_reject import BAND_WIDTH, band_clear, part_record
 from graindrill.machine import geometry, meshes
 from graindrill.machine.params import MachineParams
 
@@ -20,13 +20,13 @@ RES = geometry.MeshResolution(segments=48, blade_segments_per_turn=48)  # the co
 def clear_kernel(scalar: Any) -> Any:
     """A kernel writing :func:`band_clear` (1 = no contact possible) for each point and radius."""
     vec3 = wp.types.vector(3, scalar)
-    bvec = wp.types.vector(8, scalar)
+    bvec = wp.types.vector(BAND_WIDTH, scalar)
 
     @wp.kernel(module="unique", enable_backward=False)
-    def clear(x: wp.array(dtype=vec3), r: wp.array(dtype=scalar), kind: int, band: wp.array(dtype=bvec), out: wp.array(dtype=wp.int32)):
+    def clear(x: wp.array(dtype=vec3), r: wp.array(dtype=scalar), band: wp.array(dtype=bvec), out: wp.array(dtype=wp.int32)):
         i = wp.tid()
         out[i] = 0
-        if band_clear(x[i], r[i], kind, band[0]):
+        if band_clear(x[i], r[i], band[0]):
             out[i] = 1
 
     return clear
@@ -35,13 +35,12 @@ def clear_kernel(scalar: Any) -> Any:
 def clear(part: geometry.Part, x: np.ndarray, r: np.ndarray, scalar: Any) -> np.ndarray:
     """Which balls (centres ``x`` (n, 3), radii ``r`` (n,), body frame, m) the warp reject clears."""
     f = np.float32 if scalar == wp.float32 else np.float64
-    kind = KIND_MESH if part.helix is None else KIND_HELICOID
     rec = part_record(part.vertices, part.faces, part.helix)
     z = dict(device="cpu")
     out = wp.zeros(len(x), dtype=wp.int32, **z)
     wp.launch(clear_kernel(scalar), dim=len(x), device="cpu",
               inputs=[wp.array(x.astype(f), dtype=wp.types.vector(3, scalar), **z), wp.array(r.astype(f), dtype=scalar, **z),
-                      kind, wp.array(rec[None].astype(f), dtype=wp.types.vector(8, scalar), **z), out])
+                      wp.array(rec[None].astype(f), dtype=wp.types.vector(BAND_WIDTH, scalar), **z), out])
     return out.numpy().astype(bool)
 
 
@@ -115,7 +114,7 @@ def test_band_record_margins():
         rec = part_record(part.vertices, part.faces, part.helix)
         h = part.helix
         if h is None:
-            assert rec[5] >= 0.0 and rec[6] == pytest.approx(part.radius, rel=1e-6)
+            assert rec[2] == 0.0 and rec[5] >= 0.0 and rec[6] == pytest.approx(part.radius, rel=1e-6)
             continue
         assert 0.5 * h.thickness < rec[4] < 0.5 * h.thickness + 1e-3
         assert h.r_in * 0.99 < rec[5] <= h.r_in and rec[6] == pytest.approx(h.r_out, rel=1e-6)

@@ -46,22 +46,21 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-BAND_WIDTH = 8  # per-part record: x0, theta0, lead, c, w, rho_lo, rho_hi, allowance
-KIND_MESH = 0  # part kinds: any closed mesh (the radial band only)
-KIND_HELICOID = 1  # a helicoid blade: also the band about its sheet
-ALLOWANCE = 1.0e-5  # m, added to r and to the half-width (rounding of the test and of the kernel's distance)
+BAND_WIDTH = 7  # per-part record: x0, theta0, lead, c, w, rho_lo, rho_hi (lead 0: not a blade, the radial band only)
+ALLOWANCE = wp.constant(1.0e-5)  # m, added to r and to the half-width (rounding of the test and of the kernel's distance)
 
 
 @wp.func
-def band_clear(local: Any, r: Any, kind: int, h: Any):
+def band_clear(local: Any, r: Any, h: Any):
     """True when the ball of radius ``r`` (m) about the body-frame point ``local`` (m) cannot
     touch the part with record ``h`` (:func:`part_record`): outside its radial band (any part),
-    or, for ``kind`` ``KIND_HELICOID``, outside the band about its sheet. No mesh query needed then."""
+    or, for a blade (lead ``h[2] > 0``), outside the band about its sheet. No mesh query needed then."""
     rho = wp.sqrt(local[1] * local[1] + local[2] * local[2])
-    rr = r + h[7]
+    allowance = type(r)(ALLOWANCE)
+    rr = r + allowance
     if rho < h[5] - rr or rho > h[6] + rr:
         return True
-    if kind != KIND_HELICOID:
+    if h[2] <= type(r)(0.0):
         return False
     m = wp.max(h[5], rho - rr)
     re2 = rho * m - type(r)(0.25) * rr * rr
@@ -69,7 +68,7 @@ def band_clear(local: Any, r: Any, kind: int, h: Any):
         return False
     g = local[0] - h[0] - h[3] * (wp.atan2(local[2], local[1]) - h[1])
     g = g - h[2] * wp.floor(g / h[2] + type(r)(0.5))  # folded to [-lead/2, lead/2]
-    return wp.abs(g) > h[4] + h[7] + rr * wp.sqrt(type(r)(1.0) + h[3] * h[3] / re2)
+    return wp.abs(g) > h[4] + allowance + rr * wp.sqrt(type(r)(1.0) + h[3] * h[3] / re2)
 
 
 def _enclosing_radius(p: np.ndarray) -> np.ndarray:
@@ -101,9 +100,9 @@ def part_record(vertices: np.ndarray, faces: np.ndarray, helix: Any = None) -> n
     """The per-part record (:data:`BAND_WIDTH` floats, m and rad) of a part's float32 mesh
     (``vertices`` (V, 3), ``faces`` (F, 3), body frame): ``x0, theta0, lead, c = hand lead / 2 pi``
     and the half-width ``w`` of the band about the sheet that holds the mesh (for a helicoid,
-    ``helix`` its :class:`~graindrill.machine.geometry.Helix`; zeros otherwise), the radial band
-    ``rho_lo, rho_hi`` of the mesh about the body x axis, and :data:`ALLOWANCE` (see the module
-    docstring). ``rho_lo`` is 0 where a face reaches the axis."""
+    ``helix`` its :class:`~graindrill.machine.geometry.Helix`; zeros otherwise) and the radial band
+    ``rho_lo, rho_hi`` of the mesh about the body x axis (see the module docstring). ``rho_lo``
+    is 0 where a face reaches the axis."""
     tri = np.asarray(vertices, dtype=np.float32).astype(np.float64)[np.asarray(faces)]
     p = tri[..., 1:]
     edge = p[:, [1, 2, 0]] - p
@@ -111,7 +110,7 @@ def part_record(vertices: np.ndarray, faces: np.ndarray, helix: Any = None) -> n
     holds_axis = (np.all(side >= 0.0, axis=1) | np.all(side <= 0.0, axis=1)) & (np.abs(side).max(1) > 0.0)
     rho_t = np.where(holds_axis, 0.0, _axis_distance(p))
     rec = np.zeros(BAND_WIDTH)
-    rec[5:] = float(rho_t.min()), float(np.sqrt((p**2).sum(-1)).max()), ALLOWANCE
+    rec[5:] = float(rho_t.min()), float(np.sqrt((p**2).sum(-1)).max())
     if helix is None:
         return rec
     th = np.arctan2(p[..., 1], p[..., 0])
@@ -119,6 +118,8 @@ def part_record(vertices: np.ndarray, faces: np.ndarray, helix: Any = None) -> n
     if np.any(th.max(1) - th.min(1) >= 0.5 * math.pi) or np.any(rho_t <= 0.0):
         raise ValueError("part_record: a helicoid face spans a quarter turn or reaches the axis")
     lead = float(helix.lead)
+    if not lead > 0.0:  # a record's lead > 0 is what marks it a blade (band_clear)
+        raise ValueError(f"part_record: helix lead {lead:g} m, must be > 0")
     c = helix.hand * lead / (2.0 * math.pi)
     g = tri[..., 0] - helix.x0 - c * (th - helix.theta0)
     k = np.round(g.mean(1) / lead)

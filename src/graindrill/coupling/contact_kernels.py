@@ -102,7 +102,6 @@ def part_contact(
     mesh: wp.uint64,
     lo: wp.vec3f,
     hi: wp.vec3f,
-    kind: int,
     band: Any,
     vb: Any,
     com_ref: Any,
@@ -119,9 +118,9 @@ def part_contact(
 ):
     """Contact of particle ``i`` (centre ``xi``, radius ``r``; ``local`` in the body frame)
     with part ``p`` of body ``b`` at pose (``q``, ``X``), angular velocity ``wb``, origin
-    velocity ``vb``; ``lo``, ``hi`` the part's body-frame box (m), ``kind`` its ``KIND_*`` and
-    ``band`` its band record (:func:`graindrill.coupling.band_reject.part_record`); ``com_ref``
-    (world) is the body's centre of mass where the backend applies the wrench. Updates the
+    velocity ``vb``; ``lo``, ``hi`` the part's body-frame box (m), ``band`` its band record
+    (:func:`graindrill.coupling.band_reject.part_record`); ``com_ref`` (world) is the body's
+    centre of mass where the backend applies the wrench. Updates the
     particle's history slot of this part and the body's wrench accumulators (body slot ``b``) and
     its world's flags (from ``fbase``); returns (hit, force on i, torque on i about its centre,
     rolling magnitude). ``p`` is the part's index in its world."""
@@ -133,7 +132,7 @@ def part_contact(
         return int(0), z3, z3, zero
     if lf[0] > hi[0] + rf or lf[1] > hi[1] + rf or lf[2] > hi[2] + rf:
         return int(0), z3, z3, zero
-    if band_clear(local, r, kind, band):  # conservative: skips only queries that would find no contact
+    if band_clear(local, r, band):  # conservative: skips only queries that would find no contact
         return int(0), z3, z3, zero
     res = wp.mesh_query_point_sign_normal(mesh, lf, wp.float32(2.0) * rf)
     if not res.result:
@@ -207,7 +206,6 @@ def kernels(scalar: Any) -> SimpleNamespace:
         part_mat_in: wp.array(dtype=wp.int32),
         part_lo_in: wp.array(dtype=wp.vec3f),
         part_hi_in: wp.array(dtype=wp.vec3f),
-        part_kind_in: wp.array(dtype=wp.int32),
         part_band_in: wp.array(dtype=bvec),
         part_local_in: wp.array(dtype=wp.int32),
         cbody_in: wp.array(dtype=wp.int32),
@@ -263,7 +261,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
                 pl = part_local_in[p]
                 hit, f, tq, rl = part_contact(
                     i, pl, b, xi, r, local, q, X, wb, v_in[i], w_in[i], mass_in[i], pairs_in[material_in[i] * n_mat + part_mat_in[p]],
-                    part_mesh_in[p], part_lo_in[p], part_hi_in[p], part_kind_in[p], part_band_in[p], body_v_in[b], com_ref, dt, weight,
+                    part_mesh_in[p], part_lo_in[p], part_hi_in[p], part_band_in[p], body_v_in[b], com_ref, dt, weight,
                     clamp, n_slots, slot_part, slot_spring, body_force_out, body_torque_out, flags_out, fbase)
                 if hit != 0:
                     f_acc = f_acc + f

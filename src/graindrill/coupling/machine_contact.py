@@ -35,7 +35,7 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from graindrill.coupling.band_reject import BAND_WIDTH, KIND_HELICOID, KIND_MESH, part_record
+from graindrill.coupling.band_reject import BAND_WIDTH, part_record
 from graindrill.coupling.contact_kernels import (  # noqa: F401 (FLAG_* re-exported for the guards)
     FLAG_CONTACTS,
     FLAG_DEEP,
@@ -140,11 +140,9 @@ class MachineContact:
         self.part_mat = wp.array(np.array([p["material"] for p in parts], dtype=np.int32), dtype=wp.int32, **z)
         self.part_lo = wp.array(np.array(lo), dtype=wp.vec3f, **z)
         self.part_hi = wp.array(np.array(hi), dtype=wp.vec3f, **z)
-        kind = np.array([KIND_MESH if p.get("helix") is None else KIND_HELICOID for p in parts], dtype=np.int32)
         band = np.zeros((self.n_parts, BAND_WIDTH))
         for j, part in enumerate(parts):
             band[j] = part_record(part["vertices"], part["faces"], part.get("helix"))
-        self.part_kind = wp.array(kind, dtype=wp.int32, **z)  # KIND_* of each part
         self.part_band = wp.array(band.astype(np.float32 if scalar == wp.float32 else np.float64), dtype=self.k.bvec, **z)
         nslot = nworld * nbody
         self.poses = BodyPoses(nslot, scalar, device)
@@ -184,7 +182,7 @@ class MachineContact:
         wp.launch(self.k.machine_contact, dim=state.n, device=self.device, inputs=[
             state.x, state.v, state.w, state.radius, state.mass, state.material, state.pid, self.world_of_pid, self.nworld,
             solver.pairs, solver.table.n,
-            self.part_mesh, self.part_mat, self.part_lo, self.part_hi, self.part_kind, self.part_band, self.part_local,
+            self.part_mesh, self.part_mat, self.part_lo, self.part_hi, self.part_band, self.part_local,
             self.cbody, self.cbody_first_w, self.world_cbody_first_w, self.cap_a, self.cap_b, self.cap_r,
             self.poses.x0, self.poses.q0, self.poses.v, self.poses.w, self.poses.com,
             self.scalar(self.tau), self.scalar(self.com_tau), self.scalar(dt), self.scalar(self.weight), self.clamp, self.n_slots,
