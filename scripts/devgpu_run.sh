@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Runs the project's GPU work on the lent machine (see ../shared/devgpu/README.md for the
-# two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench benchvar batch rebuild reference profile sweep stability tradeoff)
+# two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench benchvar batch rebuild reference refsweep profile sweep stability tradeoff)
 # Results are written under $W (/tmp/gout) and packed into $OUT/results.tgz after every stage, so
 # that a stage stopped at its limit leaves the earlier ones (the device returns at most 8 files).
 # The 6 mm runs use G x 0.01 and a MuJoCo step (REF_H) of 4 DEM steps at 0.2 T_R (the bed's settling step).
@@ -49,6 +49,22 @@ for stage in "$@"; do
       done
       wait
       for rpm in ${SWEEP_RPMS:-180 240}; do tail -3 "$OUT/sweep_$rpm.log"; done ;;
+    refsweep)  # the reference and the sweep's rpms at once on the one GPU, in one call: the reference pours and caches the bed,
+               # the sweep runs start once it is there; all stop at REFSWEEP_TIMEOUT s from the stage's start (outputs flushed)
+      t0=$SECONDS; lim=${REFSWEEP_TIMEOUT:-520}
+      bed=$(python3 -c "from graindrill.scene import load_scene; from graindrill.coupling.effect import bed_params_for; from graindrill.grain.bed import bed_path
+print(bed_path(bed_params_for(load_scene('scenes/reference.toml', ['grain.shear_modulus_scale=0.01']))))")
+      timeout $lim python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
+        --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1 &
+      until [ -s "$bed" ] || [ $((SECONDS - t0)) -ge $lim ]; do sleep 2; done
+      [ -s "$bed" ] && echo "bed cached after $((SECONDS - t0)) s" || echo "no bed after $lim s"
+      for rpm in ${SWEEP_RPMS:-180 240}; do
+        [ $((lim - (SECONDS - t0))) -gt 30 ] || break
+        timeout $((lim - (SECONDS - t0))) python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
+          --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" --quiet > "$OUT/sweep_$rpm.log" 2>&1 &
+      done
+      wait
+      for f in reference ${SWEEP_RPMS:-180 240}; do echo "== $f"; tail -4 "$OUT/$([ $f = reference ] && echo reference || echo sweep_$f).log"; done ;;
     stability)  # the full cases (STAB_TESTS: node ids, run in that order); the record is appended per bound, so a stage stopped at its limit keeps the cases run
       GRAINDRILL_STABILITY_RECORD="$OUT/stability_record.jsonl" GRAINDRILL_STABILITY_DEVICE=cuda timeout ${STAB_TIMEOUT:-540} \
         python3 -m pytest ${STAB_TESTS:-tests/stability} -q -m gpu -p no:cacheprovider -o addopts="-ra" --durations=0 ${STAB_K:+-k "$STAB_K"} \
