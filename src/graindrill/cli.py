@@ -55,8 +55,14 @@ def _view(args: argparse.Namespace) -> int:
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     cmd = [exe, str(path)] if Path(exe).is_file() else [sys.executable, "-m", "rerun", str(path)]
     if args.print_only or not _has_display():
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:  # the viewer must match the SDK that wrote the file
+            sdk = version("rerun-sdk")
+        except PackageNotFoundError:
+            sdk = "0.41.0"
         print(f"no display here; open the recording on a machine with one: rerun {path}  "
-              "(pip install rerun-sdk==0.41.*), or drag the file into https://app.rerun.io/version/0.41.0")
+              f"(pip install rerun-sdk=={'.'.join(sdk.split('.')[:2])}.*), or drag the file into https://app.rerun.io/version/{sdk}")
         return 0
     subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     print(f"opened {path} in the Rerun viewer ({' '.join(cmd)})")
