@@ -73,3 +73,18 @@ def test_floor_drive_agrees(tmp_path):
     for k in ("x", "y", "z"):
         np.testing.assert_allclose(w[k], c[k], atol=5e-3)
     np.testing.assert_allclose(w["screw1_rpm"][-10:], c["screw1_rpm"][-10:], rtol=0.02, atol=2.0)
+
+
+def test_quat_to_mat_matches_mujoco_c():
+    """The rotation matrices derived from MuJoCo-Warp's xquat (mujoco-warp >= 4.1 has no
+    Data.xmat) equal mju_quat2Mat's, quaternion by quaternion."""
+    from graindrill.backends.mujoco_warp import quat_to_mat
+
+    rng = np.random.default_rng(3)
+    q = rng.normal(size=(50, 4))
+    q /= np.linalg.norm(q, axis=1, keepdims=True)
+    want = np.zeros((50, 9))
+    for k in range(50):
+        mujoco.mju_quat2Mat(want[k], q[k])
+    np.testing.assert_allclose(quat_to_mat(q), want, atol=1e-14)
+    assert not np.allclose(quat_to_mat(q[:, [1, 2, 3, 0]]), want, atol=1e-3)  # the w, x, y, z order matters
