@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # Runs the project's GPU work on the lent machine (see ../shared/devgpu/README.md for the
-# two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench benchvar batch rebuild reference refsweep profile sweep stability tradeoff)
+# two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench benchvar batch machinebench rebuild reference refsweep profile sweep stability tradeoff)
 # Results are written under $W (/tmp/gout) and packed into $OUT/results.tgz after every stage, so
 # that a stage stopped at its limit leaves the earlier ones (the device returns at most 8 files).
 # The 6 mm runs use G x 0.01 and a MuJoCo step (REF_H) of 4 DEM steps at 0.2 T_R (the bed's settling step).
@@ -26,6 +26,9 @@ for stage in "$@"; do
         --json "$OUT/bench_variants.json" 2>&1 | tail -12 ;;
     batch)  # parallel worlds against sequential runs (issue 10)
       timeout ${BATCH_TIMEOUT:-300} python3 scripts/bench_batch.py --device cuda ${BATCH_ARGS:-} --json "$OUT/bench_batch_cuda.json" 2>&1 | tail -12 ;;
+    machinebench)  # the grain-machine kernel's band rejects: bitwise A/B and timing on the default scene's state (CUDA)
+      timeout ${MB_TIMEOUT:-200} python3 scripts/bench_machine_contact.py default --set 'physics.device="cuda"' --start ${MB_START:-0.4} \
+        --json "$OUT/bench_machine_contact_cuda.json" 2>&1 | grep -v "^Module\|^Warp" | tail -12 ;;
     rebuild)  # neighbour rebuild kernels on a settled lattice bed, per skin; A/B of the list build if OLD_NEIGHBORS is a file
       for skin in ${REBUILD_SKINS:-0.1}; do
         timeout ${REBUILD_TIMEOUT:-200} python3 scripts/bench_rebuild.py --device cuda --n ${REBUILD_N:-1340000} --skin $skin \
