@@ -75,10 +75,10 @@ def test_floor_drive_agrees(tmp_path):
     np.testing.assert_allclose(w["screw1_rpm"][-10:], c["screw1_rpm"][-10:], rtol=0.02, atol=2.0)
 
 
-def test_quat_to_mat_matches_mujoco_c():
-    """The rotation matrices derived from MuJoCo-Warp's xquat (mujoco-warp >= 4.1 has no
-    Data.xmat) equal mju_quat2Mat's, quaternion by quaternion."""
-    from graindrill.backends.mujoco_warp import quat_to_mat
+def test_rotmat_matches_mujoco_c():
+    """kinematics.rotmat, applied to stacked quaternions as the MuJoCo-Warp backend does to
+    xquat (mujoco-warp >= 4.1 has no Data.xmat), equals mju_quat2Mat quaternion by quaternion."""
+    from graindrill.kinematics import rotmat
 
     rng = np.random.default_rng(3)
     q = rng.normal(size=(50, 4))
@@ -86,5 +86,6 @@ def test_quat_to_mat_matches_mujoco_c():
     want = np.zeros((50, 9))
     for k in range(50):
         mujoco.mju_quat2Mat(want[k], q[k])
-    np.testing.assert_allclose(quat_to_mat(q), want, atol=1e-14)
-    assert not np.allclose(quat_to_mat(q[:, [1, 2, 3, 0]]), want, atol=1e-3)  # the w, x, y, z order matters
+    np.testing.assert_allclose(rotmat(q).reshape(50, 9), want, atol=1e-14)
+    np.testing.assert_allclose(rotmat(q[7]).reshape(9), want[7], atol=1e-14)  # one quaternion: one 3x3 matrix
+    assert not np.allclose(rotmat(q[:, [1, 2, 3, 0]]).reshape(50, 9), want, atol=1e-3)  # the w, x, y, z order matters

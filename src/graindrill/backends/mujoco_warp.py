@@ -13,6 +13,7 @@ import mujoco
 import numpy as np
 
 from graindrill.backends.base import Backend
+from graindrill.kinematics import rotmat
 from graindrill.warp_setup import init_warp
 
 
@@ -86,14 +87,6 @@ class MujocoWarpBackend(Backend):
         if hasattr(w, "xmat"):  # mujoco-warp < 4.1 keeps the rotation matrices on the device
             d.xmat[:] = w.xmat.numpy()[0].reshape(d.xmat.shape)
         else:  # mujoco-warp 4.1 dropped Data.xmat: derive it from xquat, as its get_data_into does
-            d.xmat[:] = quat_to_mat(d.xquat)
+            d.xmat[:] = rotmat(d.xquat).reshape(d.xmat.shape)
         return d
 
-
-def quat_to_mat(quat: np.ndarray) -> np.ndarray:
-    """Row-major rotation matrices (n, 9) of unit quaternions (n, 4) stored w, x, y, z (MuJoCo's
-    order, which MuJoCo-Warp's ``xquat`` keeps although typed ``wp.quat``), as ``mju_quat2Mat``."""
-    w, x, y, z = np.moveaxis(np.asarray(quat, dtype=np.float64), -1, 0)
-    return np.stack([w * w + x * x - y * y - z * z, 2 * (x * y - w * z), 2 * (x * z + w * y),
-                     2 * (x * y + w * z), w * w - x * x + y * y - z * z, 2 * (y * z - w * x),
-                     2 * (x * z - w * y), 2 * (y * z + w * x), w * w - x * x - y * y + z * z], axis=-1)
