@@ -55,12 +55,9 @@ def _view(args: argparse.Namespace) -> int:
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     cmd = [exe, str(path)] if Path(exe).is_file() else [sys.executable, "-m", "rerun", str(path)]
     if args.print_only or not _has_display():
-        from importlib.metadata import PackageNotFoundError, version
+        from importlib.metadata import version
 
-        try:  # the viewer must match the SDK that wrote the file
-            sdk = version("rerun-sdk")
-        except PackageNotFoundError:
-            sdk = "0.41.0"
+        sdk = version("rerun-sdk")  # a dependency; the viewer must match the SDK that wrote the file
         print(f"no display here; open the recording on a machine with one: rerun {path}  "
               f"(pip install rerun-sdk=={'.'.join(sdk.split('.')[:2])}.*), or drag the file into https://app.rerun.io/version/{sdk}")
         return 0
