@@ -14,6 +14,12 @@ nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | 
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
 case "$CARD" in *H200*) CARD_KEY=h200;; *) CARD_KEY=h100;; esac  # bench_grain's bandwidth table
 skin_arg() { [ -s "$OUT/best_skin" ] && echo "--set grain.skin=$(cat "$OUT/best_skin")"; }  # from the profile stage, if run
+REF_G=${REF_G:-0.01}  # the 6 mm runs' shear-modulus scale (also the poured bed's cache key)
+REF_SETS=(--set 'physics.device="cuda"' --set grain.shear_modulus_scale=$REF_G --set physics.timestep=${REF_H:-1.465e-4})
+ref_run() {  # ref_run LIMIT_S NAME [ARG...]: the reference scene with REF_SETS into $OUT/NAME, its log $OUT/NAME.log
+  local lim=$1 name=$2; shift 2
+  timeout "$lim" python3 -m graindrill.cli run reference "${REF_SETS[@]}" $(skin_arg) "$@" --out "$OUT/$name" > "$OUT/$name.log" 2>&1
+}
 for stage in "$@"; do
   case $stage in
     tests) timeout ${TESTS_TIMEOUT:-400} python3 -m pytest tests/test_gpu.py tests/test_grain_forces.py tests/test_grain_impact.py \
@@ -35,19 +41,16 @@ for stage in "$@"; do
           ${OLD_NEIGHBORS:+--old-neighbors "$OLD_NEIGHBORS"} --json "$OUT/rebuild_skin$skin.json" 2>&1 | grep -v "^Module\|^Warp" | tail -30
       done ;;
     reference)
-      timeout ${REF_TIMEOUT:-540} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-        --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1; tail -6 "$OUT/reference.log" ;;
+      ref_run ${REF_TIMEOUT:-540} reference --quiet; tail -6 "$OUT/reference.log" ;;
     profile)  # the split during the drive (PROF_START s), per neighbour skin in PROF_SKINS
       for skin in ${PROF_SKINS:-0.1 0.15 0.2}; do
-        timeout ${PROF_TIMEOUT:-300} python3 scripts/profile_run.py reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-          --set physics.timestep=${REF_H:-1.465e-4} --set grain.skin=$skin --start ${PROF_START:-0.3} --steps 100 --json "$OUT/profile_skin$skin.json" 2>&1 | tail -9
+        timeout ${PROF_TIMEOUT:-300} python3 scripts/profile_run.py reference "${REF_SETS[@]}" --set grain.skin=$skin --start ${PROF_START:-0.3} --steps 100 --json "$OUT/profile_skin$skin.json" 2>&1 | tail -9
       done
       python3 -c "import json,glob; r=[json.load(open(f)) for f in glob.glob('$OUT/profile_skin*.json')]; print(min(r, key=lambda j: j['wall_per_mujoco_step_s'])['skin'])" \
         > "$OUT/best_skin" 2>/dev/null && echo "fastest skin: $(cat "$OUT/best_skin")" ;;
     sweep)  # SWEEP_PAR=1: the rpms run at once on the one GPU (their wall times then are not solo figures)
       for rpm in ${SWEEP_RPMS:-180 240}; do
-        timeout ${SWEEP_TIMEOUT:-$([ "${SWEEP_PAR:-0}" = 1 ] && echo 540 || echo 280)} python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-          --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" > "$OUT/sweep_$rpm.log" 2>&1 &
+        ref_run ${SWEEP_TIMEOUT:-$([ "${SWEEP_PAR:-0}" = 1 ] && echo 540 || echo 280)} sweep_$rpm --set rotors.screws.rpm=$rpm &
         [ "${SWEEP_PAR:-0}" = 1 ] || wait
       done
       wait
@@ -56,18 +59,16 @@ for stage in "$@"; do
                # the sweep runs start once it is there; all stop at REFSWEEP_TIMEOUT s from the stage's start (outputs flushed)
       t0=$SECONDS; lim=${REFSWEEP_TIMEOUT:-520}
       bed=$(python3 -c "from graindrill.scene import load_scene; from graindrill.coupling.effect import bed_params_for; from graindrill.grain.bed import bed_path
-print(bed_path(bed_params_for(load_scene('scenes/reference.toml', ['grain.shear_modulus_scale=0.01']))))")
-      timeout $lim python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-        --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --out "$OUT/reference" --quiet > "$OUT/reference.log" 2>&1 &
+print(bed_path(bed_params_for(load_scene('scenes/reference.toml', ['grain.shear_modulus_scale=$REF_G']))))")
+      ref_run $lim reference --quiet &
       until [ -s "$bed" ] || [ $((SECONDS - t0)) -ge $lim ]; do sleep 2; done
       [ -s "$bed" ] && echo "bed cached after $((SECONDS - t0)) s" || echo "no bed after $lim s"
       for rpm in ${SWEEP_RPMS:-180 240}; do
         [ $((lim - (SECONDS - t0))) -gt 30 ] || break
-        timeout $((lim - (SECONDS - t0))) python3 -m graindrill.cli run reference --set 'physics.device="cuda"' --set grain.shear_modulus_scale=0.01 \
-          --set physics.timestep=${REF_H:-1.465e-4} $(skin_arg) --set rotors.screws.rpm=$rpm --out "$OUT/sweep_$rpm" --quiet > "$OUT/sweep_$rpm.log" 2>&1 &
+        ref_run $((lim - (SECONDS - t0))) sweep_$rpm --set rotors.screws.rpm=$rpm --quiet &
       done
       wait
-      for f in reference ${SWEEP_RPMS:-180 240}; do echo "== $f"; tail -4 "$OUT/$([ $f = reference ] && echo reference || echo sweep_$f).log"; done ;;
+      for f in reference $(printf 'sweep_%s ' ${SWEEP_RPMS:-180 240}); do echo "== $f"; tail -4 "$OUT/$f.log"; done ;;
     stability)  # the full cases (STAB_TESTS: node ids, run in that order); the record is appended per bound, so a stage stopped at its limit keeps the cases run
       GRAINDRILL_STABILITY_RECORD="$OUT/stability_record.jsonl" GRAINDRILL_STABILITY_DEVICE=cuda timeout ${STAB_TIMEOUT:-540} \
         python3 -m pytest ${STAB_TESTS:-tests/stability} -q -m gpu -p no:cacheprovider -o addopts="-ra" --durations=0 ${STAB_K:+-k "$STAB_K"} \
