@@ -3,8 +3,28 @@
 # two-call set-up). Usage: bash scripts/devgpu_run.sh STAGE...   (stages: tests bench benchvar batch machinebench rebuild reference refsweep profile sweep stability tradeoff)
 # Results are written under $W (/tmp/gout) and packed into $OUT/results.tgz after every stage, so
 # that a stage stopped at its limit leaves the earlier ones (the device returns at most 8 files).
+# Usage also: bash scripts/devgpu_run.sh detach STAGE... ; bash scripts/devgpu_run.sh collect FOR_S (below).
 # The 6 mm runs use G x 0.01 and a MuJoCo step (REF_H) of 4 DEM steps at 0.2 T_R (the bed's settling step).
 set -uo pipefail
+# A run longer than one call (10 min): `detach STAGE...` starts the stages in a new process session, which
+# outlives the call while the machine stays warm (the next call must come within its 30 s idle release), from a copy
+# of the tree in /tmp/repo (each call replaces the tree);
+# `collect FOR_S` then waits, until the stages end or for FOR_S s at most, printing progress, and
+# packs what they have written so far into $OUT/results.tgz. Each later call collects again.
+K=/tmp/keep
+if [ "${1:-}" = detach ]; then
+  shift; mkdir -p $K; rm -f $K/rc
+  rm -rf /tmp/repo && mkdir -p /tmp/repo && tar --exclude=./.devgpu --exclude=./.git -cf - . | tar xf - -C /tmp/repo && cd /tmp/repo || exit 1
+  OUT=$K setsid nohup bash -c "bash '$0' $*; echo \$? > $K/rc" > $K/stages.log 2>&1 < /dev/null &
+  echo "detached: $* (log $K/stages.log)"; exit 0
+fi
+if [ "${1:-}" = collect ]; then
+  until [ -e $K/rc ] || [ $SECONDS -ge "$2" ]; do
+    sleep 20; for f in ${W:-/tmp/gout}/*/timeseries.csv; do [ -s "$f" ] && echo "$SECONDS s: $f t=$(tail -1 "$f" | cut -d, -f1)"; done
+  done
+  tar czf "$OUT/results.tgz" -C ${W:-/tmp/gout} . ; cp $K/stages.log "$OUT/" 2>/dev/null
+  [ -e $K/rc ] && echo "stages ended, rc $(cat $K/rc)" || echo "stages still running"; tail -20 $K/stages.log; exit 0
+fi
 FINAL=${OUT:-out/gpu}
 OUT=${W:-/tmp/gout}
 mkdir -p "$OUT" "$FINAL"
