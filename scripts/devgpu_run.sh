@@ -23,6 +23,7 @@ if [ "${1:-}" = collect ]; then
     sleep 20; for f in ${W:-/tmp/gout}/*/timeseries.csv; do [ -s "$f" ] && echo "$SECONDS s: $f t=$(tail -1 "$f" | cut -d, -f1)"; done
   done
   tar czf "$OUT/results.tgz" -C ${W:-/tmp/gout} . ; cp $K/stages.log "$OUT/" 2>/dev/null
+  for f in ${W:-/tmp/gout}/*.log; do [ -e "$f" ] && { echo "== $f"; tail -4 "$f"; }; done
   [ -e $K/rc ] && echo "stages ended, rc $(cat $K/rc)" || echo "stages still running"; tail -20 $K/stages.log; exit 0
 fi
 FINAL=${OUT:-out/gpu}
