@@ -30,16 +30,17 @@ FINAL=${OUT:-out/gpu}
 OUT=${W:-/tmp/gout}
 mkdir -p "$OUT" "$FINAL"
 pack() { tar czf "$FINAL/results.tgz.part" -C "$OUT" . && mv "$FINAL/results.tgz.part" "$FINAL/results.tgz"; }
-export PYTHONPATH=/tmp/site:$PWD/src WARP_CACHE_PATH=/tmp/wc GRAINDRILL_CACHE=/tmp/gc PYTHONUNBUFFERED=1
+export PYTHONPATH=/tmp/site:$PWD/src WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/wc} GRAINDRILL_CACHE=${GRAINDRILL_CACHE:-/tmp/gc} PYTHONUNBUFFERED=1
 nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader | tee "$OUT/card.txt"
 CARD=$(nvidia-smi --query-gpu=name --format=csv,noheader | head -1)
 case "$CARD" in *H200*) CARD_KEY=h200;; *) CARD_KEY=h100;; esac  # bench_grain's bandwidth table
 skin_arg() { [ -s "$OUT/best_skin" ] && echo "--set grain.skin=$(cat "$OUT/best_skin")"; }  # from the profile stage, if run
 REF_G=${REF_G:-0.01}  # the 6 mm runs' shear-modulus scale (also the poured bed's cache key)
-REF_SETS=(--set 'physics.device="cuda"' --set grain.shear_modulus_scale=$REF_G --set physics.timestep=${REF_H:-1.465e-4})
+REF_SETS=(--set "physics.device=\"${REF_DEVICE:-cuda}\"" --set grain.shear_modulus_scale=$REF_G --set physics.timestep=${REF_H:-1.465e-4})
 ref_run() {  # ref_run LIMIT_S NAME [ARG...]: the reference scene with REF_SETS into $OUT/NAME, its log $OUT/NAME.log
+  # (REF_SCENE and REF_DEVICE replace the scene and the device for a dry run on a CPU)
   local lim=$1 name=$2; shift 2
-  timeout "$lim" python3 -m graindrill.cli run reference "${REF_SETS[@]}" $(skin_arg) "$@" --out "$OUT/$name" > "$OUT/$name.log" 2>&1
+  timeout "$lim" python3 -m graindrill.cli run ${REF_SCENE:-reference} "${REF_SETS[@]}" $(skin_arg) "$@" --out "$OUT/$name" > "$OUT/$name.log" 2>&1
 }
 for stage in "$@"; do
   case $stage in
