@@ -50,11 +50,15 @@ def table(rows: list[dict], card: str) -> str:
     for r in rows:
         rpm = r["rpm"]
         pv, ps = PAPER.get(int(rpm), (None, None)) if rpm else (None, None)
-        pd = f" ({PAPER_DISPLACEMENT_300})" if rpm == 300 else ""
+        partial = r["complete"] is False  # stopped (time limit, guard) before the scene's end: its displacement covers less time
+        pd = " (partial run)" if partial else (f" ({PAPER_DISPLACEMENT_300})" if rpm == 300 else "")
         rtf = r["real_time_factor"] if r["real_time_factor"] is not None else r["sim_s"] / r["wall_s"]
         out.append(f"| {r['run']} | {r['model']} | {rpm} | {r['displacement_m']:.4f}{pd} | {r['mean_speed_mps']:.4f} ({pv}) | "
                    f"{r['mean_slip']:.3f} ({ps}) | {r['screw_torque_nm']:.1f} | {r['n_particles']} | {r['wall_s']:.1f} | "
                    f"{r['sim_s']:.2f} | {rtf:.3g} |")
+    if any(r["complete"] is False for r in rows):
+        out += ["", "A partial run stopped before the scene's end (time limit or guard): its speed and slip are over the "
+                "driven time it reached, and its displacement is not comparable with the paper's 95 mm in 3 s."]
     return "\n".join(out) + "\n"
 
 
