@@ -11,7 +11,7 @@ set -uo pipefail
 # of the tree in /tmp/repo (each call replaces the tree);
 # `collect FOR_S` then waits, until the stages end or for FOR_S s at most, printing progress, and
 # packs what they have written so far into $OUT/results.tgz. Each later call collects again.
-K=/tmp/keep
+K=/tmp/keep G=${W:-/tmp/gout}  # the detached stages' state; the results folder (W)
 if [ "${1:-}" = detach ]; then
   shift; mkdir -p $K; rm -f $K/rc
   rm -rf /tmp/repo && mkdir -p /tmp/repo && tar --exclude=./.devgpu --exclude=./.git -cf - . | tar xf - -C /tmp/repo && cd /tmp/repo || exit 1
@@ -20,14 +20,14 @@ if [ "${1:-}" = detach ]; then
 fi
 if [ "${1:-}" = collect ]; then
   until [ -e $K/rc ] || [ $SECONDS -ge "$2" ]; do
-    sleep 20; for f in ${W:-/tmp/gout}/*/timeseries.csv; do [ -s "$f" ] && echo "$SECONDS s: $f t=$(tail -1 "$f" | cut -d, -f1)"; done
+    sleep 20; for f in $G/*/timeseries.csv; do [ -s "$f" ] && echo "$SECONDS s: $f t=$(tail -1 "$f" | cut -d, -f1)"; done
   done
-  tar czf "$OUT/results.tgz" -C ${W:-/tmp/gout} . ; cp $K/stages.log "$OUT/" 2>/dev/null
-  for f in ${W:-/tmp/gout}/*.log; do [ -e "$f" ] && { echo "== $f"; tail -4 "$f"; }; done
+  tar czf "$OUT/results.tgz" -C $G . ; cp $K/stages.log "$OUT/" 2>/dev/null
+  for f in $G/*.log; do [ -e "$f" ] && { echo "== $f"; tail -4 "$f"; }; done
   [ -e $K/rc ] && echo "stages ended, rc $(cat $K/rc)" || echo "stages still running"; tail -20 $K/stages.log; exit 0
 fi
 FINAL=${OUT:-out/gpu}
-OUT=${W:-/tmp/gout}
+OUT=$G
 mkdir -p "$OUT" "$FINAL"
 pack() { tar czf "$FINAL/results.tgz.part" -C "$OUT" . && mv "$FINAL/results.tgz.part" "$FINAL/results.tgz"; }
 export PYTHONPATH=/tmp/site:$PWD/src WARP_CACHE_PATH=${WARP_CACHE_PATH:-/tmp/wc} GRAINDRILL_CACHE=${GRAINDRILL_CACHE:-/tmp/gc} PYTHONUNBUFFERED=1
@@ -81,7 +81,7 @@ for stage in "$@"; do
                # the sweep runs start once it is there; all stop at REFSWEEP_TIMEOUT s from the stage's start (outputs flushed)
       t0=$SECONDS; lim=${REFSWEEP_TIMEOUT:-520}
       bed=$(python3 -c "from graindrill.scene import load_scene; from graindrill.coupling.effect import bed_params_for; from graindrill.grain.bed import bed_path
-print(bed_path(bed_params_for(load_scene('scenes/reference.toml', ['grain.shear_modulus_scale=$REF_G']))))")
+print(bed_path(bed_params_for(load_scene('scenes/${REF_SCENE:-reference}.toml', ['grain.shear_modulus_scale=$REF_G']))))")
       ref_run $lim reference --quiet &
       until [ -s "$bed" ] || [ $((SECONDS - t0)) -ge $lim ]; do sleep 2; done
       [ -s "$bed" ] && echo "bed cached after $((SECONDS - t0)) s" || echo "no bed after $lim s"

@@ -89,4 +89,3 @@ class MujocoWarpBackend(Backend):
         else:  # mujoco-warp 4.1 dropped Data.xmat: derive it from xquat, as its get_data_into does
             d.xmat[:] = rotmat(d.xquat).reshape(d.xmat.shape)
         return d
-
