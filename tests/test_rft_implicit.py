@@ -16,7 +16,9 @@ from graindrill.rft.wrench import FD_STEP, MODE_FULL
 def short_scene(dt: float, extra: list[str] = ()):
     from graindrill.scene import load_scene
 
+    # the torque-limited servos and a free start: this module tests the servos' implicit step
     return load_scene("default_rft", ["duration=0.8", "rotors.screws.start=0.1", "rotors.conveyor.start=0.1",
+                                      'machine.drive="servo"', "pose.release_time=0.0",
                                       f"physics.timestep={dt}", "output.interval=0.01", *extra])
 
 

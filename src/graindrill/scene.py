@@ -40,6 +40,9 @@ class Pose:
     roll_deg: float = param(0.0, unit="deg", lo=-360.0, hi=360.0, doc="roll about the forward axis")
     depth: float | None = param(None, unit="m", lo=0.0, hi=50.0,
                                 doc="with grain: depth of the machine's highest point below the free surface; replaces position z")
+    release_time: float = param(0.0, unit="s", lo=0.0, hi=1e4,
+                                doc="the shell is held still at its initial pose until this time (grain settles around it), "
+                                    "then released; 0: free from the start")
 
 
 @dataclasses.dataclass(frozen=True)

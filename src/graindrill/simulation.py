@@ -22,6 +22,7 @@ from graindrill.backends import make_backend
 from graindrill.errors import SimulationError
 from graindrill.guards import Guards
 from graindrill.kinematics import heading_pitch, quat_from_heading_pitch_roll, rotmat, slip, twist_about_x, wrap_pi
+from graindrill.machine.drive import applied_torque, apply_drive
 from graindrill.machine.mjcf import build_model
 from graindrill.machine.model_file import load_model_file
 from graindrill.machine.params import ROTOR_NAMES, RPM
@@ -47,8 +48,10 @@ class Simulation:
         else:
             self.model = build_model(self.params, timestep=phys.timestep, floor=phys.floor, floor_z=0.0)
         self.model.opt.gravity[:] = phys.gravity
-        self.data = mujoco.MjData(self.model)
         m = self.model
+        self.drive = self.params.drive
+        self.drive_gain = apply_drive(m, self.drive, self.params.prescribed_stiffness)  # before any backend copies the model
+        self.data = mujoco.MjData(self.model)
         self.shell_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "shell")
         self.body_ids = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("shell", *ROTOR_NAMES)}
         self.actuator_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{r}_motor") for r in ROTOR_NAMES])
@@ -58,6 +61,7 @@ class Simulation:
         free = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "shell_free")
         self.free_qpos = int(m.jnt_qposadr[free])
         self.free_dof = int(m.jnt_dofadr[free])
+        self.release_time = scene.pose.release_time  # the shell is held still before it
         self.schedules = [scene.rotors.schedule(r) for r in ROTOR_NAMES]
         self.set_pose(np.array(scene.pose.position, dtype=float))
         self.time = 0.0
@@ -77,6 +81,7 @@ class Simulation:
         self.p0 = self.shell_pos().copy()
         self.f0 = rotmat(self.q0)[:, 0].copy()
         self.backend = make_backend(phys.backend, m, self.data, phys.device)
+        self.hold = ShellHold(self) if self.release_time > 0.0 else None
         self.guards.start(self)
 
     # ---- pose and read-outs (from the host mirror) ----
@@ -107,8 +112,15 @@ class Simulation:
         return self.data.qvel[self.rotor_dof].copy()
 
     def rotor_torques(self) -> np.ndarray:
-        """Motor torque of each rotor, N m, shape (5,)."""
+        """Motor torque of each rotor, N m, shape (5,): for a prescribed drive the torque its last
+        step applied (:func:`~graindrill.machine.drive.applied_torque`), else the servo's."""
+        if self.drive == "prescribed":
+            return applied_torque(self.model, self.data, self.actuator_ids, self.rotor_dof)
         return self.data.actuator_force[self.actuator_ids].copy()
+
+    def held(self) -> bool:
+        """Whether the shell is still held at its initial pose (before ``pose.release_time``)."""
+        return self.hold is not None and self.time < self.release_time - 1e-12
 
     def displacement(self) -> float:
         """Shell origin displacement along the initial forward axis, m."""
@@ -143,11 +155,35 @@ class Simulation:
         self.steps += 1
         for e in self.effects:
             e.after_step(self)
+        if self.hold is not None and self.time <= self.release_time + 1e-12:
+            self.hold.apply()
         self.guards.after_step(self)
 
     def run(self, out_dir: Path, progress: bool = True) -> dict[str, Any]:
         """Run the scene's duration, writing outputs to ``out_dir``; returns the summary."""
         return Runner(self, out_dir, progress).run()
+
+
+class ShellHold:
+    """Holds the shell still at its initial pose until ``pose.release_time``: after each step
+    before the release (and the one that reaches it) the shell's free joint is put back to
+    its initial position and orientation with zero velocity. The rotors are not held (their
+    schedules keep them still before they start), and the grain settles around the held
+    machine as around a fixed wall, as the paper's run starts (spec section 5)."""
+
+    def __init__(self, sim: Simulation) -> None:
+        self.sim = sim
+        q, v = sim.free_qpos, sim.free_dof
+        self.qpos = sim.data.qpos[q:q + 7].copy()
+        self.q_slice, self.v_slice = slice(q, q + 7), slice(v, v + 6)
+
+    def apply(self) -> None:
+        sim = self.sim
+        d = sim.backend.sync()
+        qpos, qvel = d.qpos.copy(), d.qvel.copy()
+        qpos[self.q_slice] = self.qpos
+        qvel[self.v_slice] = 0.0
+        sim.backend.set_state(qpos, qvel)
 
 
 class Runner:

@@ -37,6 +37,10 @@ class Backend(abc.ABC):
         implicitly) and applied generalised forces (nv,), both held until set again."""
 
     @abc.abstractmethod
+    def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        """Overwrite the generalised positions (nq,) and velocities (nv,) (e.g. to hold a body still)."""
+
+    @abc.abstractmethod
     def step(self, nstep: int = 1) -> None:
         """Advance ``nstep`` MuJoCo steps."""
 

@@ -23,6 +23,10 @@ class MujocoCBackend(Backend):
         self.model.dof_damping[:] = dof_damping
         self.data.qfrc_applied[:] = qfrc_applied
 
+    def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = qvel
+
     def step(self, nstep: int = 1) -> None:
         mujoco.mj_step(self.model, self.data, nstep)
 

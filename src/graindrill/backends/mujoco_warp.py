@@ -51,6 +51,12 @@ class MujocoWarpBackend(Backend):
         for arr, host in ((self.wmodel.dof_damping, dof_damping), (self.wdata.qfrc_applied, qfrc_applied)):
             arr.assign(np.asarray(host, dtype=np.float32).reshape(arr.shape))
 
+    def set_state(self, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        self.data.qpos[:] = qpos
+        self.data.qvel[:] = qvel
+        self.wdata.qpos.assign(np.asarray(qpos, dtype=np.float32).reshape(self.wdata.qpos.shape))
+        self.wdata.qvel.assign(np.asarray(qvel, dtype=np.float32).reshape(self.wdata.qvel.shape))
+
     def _capture(self) -> None:
         wp, mjw = self._wp, self._mjw
         with wp.ScopedDevice(self.device):

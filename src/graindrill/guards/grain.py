@@ -91,12 +91,19 @@ class GrainGuard:
         (in power) of MuJoCo's reported actuator force and the servo law ``gain ctrl + b2 w_mid``
         (clamped): the reported force is the last RK4 stage's under RK4, the law overstates an
         implicit step's spin-up; taking the larger never under-counts a driver. On MuJoCo-Warp
-        the law alone, with the host mirror's speeds synced at the step's start (one step late)."""
+        the law alone, with the host mirror's speeds synced at the step's start (one step late).
+        A prescribed drive's work is exact: ``kv (w* - w) w h`` at the step's end speed ``w``."""
         m, d = sim.model, sim.data
         a = self.actuators
         w = d.qvel[self.rotor_dof].copy()
         ctrl = sim.ctrl[a].copy()  # the targets of this step (MuJoCo-Warp's host mirror has no ctrl)
-        if self._w_prev is not None:
+        if self._w_prev is not None and sim.drive == "prescribed":
+            # the implicit speed constraint's torque kv (w* - w) acts over the step's end speed w,
+            # which is what the hinge angle advances by (machine/drive.py): exact, no law to bound
+            p = m.actuator_gainprm[a, 0] * (ctrl - w) * w * m.opt.timestep
+            self.w_motor += float(p.sum())
+            self.w_motor_abs += float(np.abs(p).sum())
+        elif self._w_prev is not None:
             wm = 0.5 * (w + self._w_prev)
             law = m.actuator_gainprm[a, 0] * ctrl + m.actuator_biasprm[a, 2] * wm
             limited = m.actuator_forcelimited[a].astype(bool)

@@ -87,6 +87,12 @@ class MachineParams:
         20.0, unit="N m s/rad", lo=0.0, hi=1e4, lo_open=True, doc="velocity-servo gain: torque = kv (w_target - w), clamped (ours)"
     )
     joint_damping: float = param(0.001, unit="N m s/rad", lo=0.0, hi=100.0, doc="bearing friction of each rotor hinge")
+    drive: str = param("servo", choices=("servo", "prescribed"),
+                       doc="servo: torque-limited velocity servo (motor_kv, torque limits); prescribed: each rotor follows its "
+                           "schedule whatever torque it takes (the paper's Adams drive), the torque reported (machine/drive.py)")
+    prescribed_stiffness: float = param(1e4, lo=10.0, hi=1e8,
+                                        doc="prescribed drive: kv h / M_r of the implicit speed constraint (tracking error "
+                                            "|tau| h / (s M_r) rad/s)")
 
     @property
     def tip_radius(self) -> float:
