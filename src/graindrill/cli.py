@@ -1,4 +1,4 @@
-"""Command line: ``graindrill run | bed | view | scene-reference | experiment``.
+"""Command line: ``graindrill run | bed | view | scene-reference | experiment | traction``.
 
 Bad input prints one line naming the field, its value and what is allowed, and exits
 with status 2 (no traceback). A run stopped by a guard exits with status 3; an
@@ -106,6 +106,8 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser("bed", help="pour and settle a grain bed into the cache (see graindrill bed --help)", add_help=False)
     sub.add_parser("experiment", help="the study's experiments: single-factor, steering, report (see graindrill experiment --help)",
                    add_help=False)
+    sub.add_parser("traction", help="the traction rig: grain force against imposed slip (see graindrill traction --help)",
+                   add_help=False)
     ref = sub.add_parser("scene-reference", help="print the scene file reference as a Markdown table")
     ref.set_defaults(func=_scene_reference)
     return p
@@ -128,6 +130,10 @@ def main(argv: list[str] | None = None) -> int:
             from graindrill.experiments.cli import experiment_command
 
             return experiment_command(argv[1:])
+        if argv[:1] == ["traction"]:
+            from graindrill.traction import traction_command
+
+            return traction_command(argv[1:])
         args = build_parser().parse_args(argv)
         return args.func(args)
     except InputError as exc:

@@ -149,6 +149,20 @@ class FarField:
 
 
 @dataclasses.dataclass(frozen=True)
+class Rig:
+    """The traction rig (``graindrill traction``): the shell carried at an imposed axial speed.
+
+    With ``axial_speed`` set, from ``pose.release_time`` on the shell moves along its initial
+    forward axis at exactly this speed, its orientation held, while the rotors follow their
+    schedules; the grain's axial force on the machine is then a measured output, not a cause
+    of motion. Unset: the machine moves freely under the grain's forces."""
+
+    axial_speed: float | None = param(None, unit="m/s", lo=-10.0, hi=10.0,
+                                      doc="imposed speed of the shell along its initial forward axis after the release "
+                                          "(None: free)")
+
+
+@dataclasses.dataclass(frozen=True)
 class Scene:
     """A validated scene."""
 
@@ -167,6 +181,7 @@ class Scene:
     recording: Recording = dataclasses.field(default_factory=Recording)
     guards: Guards = dataclasses.field(default_factory=Guards)
     far_field: FarField = dataclasses.field(default_factory=FarField)
+    rig: Rig = dataclasses.field(default_factory=Rig)
     grain: Mapping[str, Any] = dataclasses.field(default_factory=dict)
     """Raw ``[grain]`` table, validated by the grain effect that the scene selects."""
     sensors: Mapping[str, Any] = dataclasses.field(default_factory=dict)
@@ -206,7 +221,7 @@ class Scene:
         return int(math.ceil(self.duration / self.physics.timestep - 1e-9))
 
 
-_TABLE_FIELDS = {"machine", "pose", "rotors", "physics", "output", "effects", "recording", "guards", "far_field"}
+_TABLE_FIELDS = {"machine", "pose", "rotors", "physics", "output", "effects", "recording", "guards", "far_field", "rig"}
 
 
 def _build_rotors(table: Mapping[str, Any], source: str | None) -> Rotors:

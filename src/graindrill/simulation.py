@@ -81,7 +81,8 @@ class Simulation:
         self.p0 = self.shell_pos().copy()
         self.f0 = rotmat(self.q0)[:, 0].copy()
         self.backend = make_backend(phys.backend, m, self.data, phys.device)
-        self.hold = ShellHold(self) if self.release_time > 0.0 else None
+        carried = scene.rig.axial_speed is not None
+        self.hold = ShellHold(self, scene.rig.axial_speed or 0.0, carried) if self.release_time > 0.0 or carried else None
         self.guards.start(self)
 
     # ---- pose and read-outs (from the host mirror) ----
@@ -118,10 +119,6 @@ class Simulation:
             return applied_torque(self.model, self.data, self.actuator_ids, self.rotor_dof)
         return self.data.actuator_force[self.actuator_ids].copy()
 
-    def held(self) -> bool:
-        """Whether the shell is still held at its initial pose (before ``pose.release_time``)."""
-        return self.hold is not None and self.time < self.release_time - 1e-12
-
     def displacement(self) -> float:
         """Shell origin displacement along the initial forward axis, m."""
         return float((self.shell_pos() - self.p0) @ self.f0)
@@ -155,7 +152,7 @@ class Simulation:
         self.steps += 1
         for e in self.effects:
             e.after_step(self)
-        if self.hold is not None and self.time <= self.release_time + 1e-12:
+        if self.hold is not None and (self.hold.carried or self.time <= self.release_time + 1e-12):
             self.hold.apply()
         self.guards.after_step(self)
 
@@ -165,25 +162,47 @@ class Simulation:
 
 
 class ShellHold:
-    """Holds the shell still at its initial pose until ``pose.release_time``: after each step
-    before the release (and the one that reaches it) the shell's free joint is put back to
-    its initial position and orientation with zero velocity. The rotors are not held (their
-    schedules keep them still before they start), and the grain settles around the held
-    machine as around a fixed wall, as the paper's run starts (spec section 5)."""
+    """Holds the shell still at its initial pose until ``pose.release_time`` and, on a traction
+    rig (``rig.axial_speed``), carries it after the release along its initial forward axis at
+    that speed with its orientation held. After each such step the shell's free joint is set
+    to that motion (position, orientation, velocity); the rotors are not held (their schedules
+    keep them still before they start). The grain settles around the held machine as around a
+    fixed wall, as the paper's run starts (spec section 5)."""
 
-    def __init__(self, sim: Simulation) -> None:
-        self.sim = sim
+    def __init__(self, sim: Simulation, speed: float, carried: bool) -> None:
+        self.sim, self.speed, self.carried = sim, float(speed), carried
+        self.work = 0.0  # J: the machine's mechanical energy the hold added, summed (the energy guard counts it as a driver's)
+        self.work_abs = 0.0
         q, v = sim.free_qpos, sim.free_dof
         self.qpos = sim.data.qpos[q:q + 7].copy()
+        self.axis = rotmat(self.qpos[3:7])[:, 0].copy()
         self.q_slice, self.v_slice = slice(q, q + 7), slice(v, v + 6)
 
     def apply(self) -> None:
         sim = self.sim
         d = sim.backend.sync()
         qpos, qvel = d.qpos.copy(), d.qvel.copy()
-        qpos[self.q_slice] = self.qpos
+        moving = self.carried and sim.time > sim.release_time - 1e-12
+        travel = self.speed * max(0.0, sim.time - sim.release_time) if moving else 0.0
+        target = self.qpos.copy()
+        target[:3] += self.axis * travel
+        qpos[self.q_slice] = target
         qvel[self.v_slice] = 0.0
+        if moving:
+            qvel[self.v_slice.start:self.v_slice.start + 3] = self.axis * self.speed
+        before = self._energy(d)
         sim.backend.set_state(qpos, qvel)
+        dw = self._energy(sim.data) - before
+        self.work += dw
+        self.work_abs += abs(dw)
+
+    def _energy(self, d: mujoco.MjData) -> float:
+        """The machine's kinetic and potential energy in the host state ``d``, J."""
+        m = self.sim.model
+        mujoco.mj_fwdPosition(m, d)
+        mujoco.mj_energyPos(m, d)
+        mujoco.mj_energyVel(m, d)
+        return float(d.energy[0] + d.energy[1])
 
 
 class Runner:

@@ -78,6 +78,8 @@ class BatchedGrain:
             why = batchable([x.name for x in s.effects])
             if why is not None or e is None:
                 raise InputError("batch", s.scene.name, why or "a scene with effects.grain = 'dem'")
+            if e.part_bodies is not None:
+                raise InputError("grain.part_forces", True, "false in a batch (run the traction rig's points one by one)")
             if s.steps:
                 raise InputError("batch", s.scene.name, "a simulation not stepped yet")
         first = effects[0]

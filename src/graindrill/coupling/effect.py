@@ -61,6 +61,8 @@ class GrainConfig:
     block_dim: int = param(256, lo=32, hi=1024, doc="CUDA threads per block of the DEM step kernel (a multiple of 32)")
     max_registers: int = param(64, lo=0, hi=255, doc="CUDA register cap per thread of the DEM step kernel (0: compiler's)")
     fast_math: bool = param(True, doc="CUDA fast math in the DEM step kernel (approximate float32 division, square root; ignored on CPU)")
+    part_forces: bool = param(False, doc="record each machine part's grain force along the initial shell axis (timeseries columns "
+                                         "<body>_<part>_force_axial, N; the traction rig's breakdown)")
 
 
 def surface_height(z: np.ndarray, radius: np.ndarray) -> float:
@@ -120,16 +122,24 @@ class DemGrainEffect(Effect):
         table = bed_params.table()
         scalar = scalar_type(cfg.precision)
         steel = table.index("steel")
-        parts = []
+        parts, names = [], []
         for body in sorted(("shell", *ROTOR_NAMES), key=lambda b: sim.body_ids[b]):
             bid = sim.body_ids[body]
             for part in solids[body].parts:
                 parts.append({"vertices": part.vertices, "faces": part.faces, "body": bid, "material": steel, "helix": part.helix})
+                names.append(f"{body}_{part.name}")
         self.parts = parts  # body-frame meshes, kept for a batch (graindrill.coupling.batch) to build its contact from
         self.batch: Any = None  # the BatchedGrain this world's grain lives in (None: its own solver)
         self.world = 0
         self.offset = np.zeros(3)  # this world's translation into the batch's grain frame, m
-        self.contact = MachineContact(parts, m.nbody, len(bed.x), scalar, device, slots=cfg.machine_slots)
+        # with part_forces every part is a contact "body" of its own (its body's pose and centre of mass), so the
+        # contact accumulates a wrench per part; the MuJoCo bodies' wrenches are their parts' sums (same moments)
+        self.part_bodies = np.array([p["body"] for p in parts]) if cfg.part_forces else None
+        self.part_names = names
+        cparts = [dict(p, body=k) for k, p in enumerate(parts)] if cfg.part_forces else parts
+        self.contact = MachineContact(cparts, len(parts) if cfg.part_forces else m.nbody, len(bed.x), scalar, device,
+                                      slots=cfg.machine_slots)
+        self.part_wrench = np.zeros((len(parts), 6))
         # remove the grain the buried machine occupies (the same mesh query as the contact)
         full = GrainState.from_numpy(bed.x, bed.radius, density=table.materials[0].density, precision=cfg.precision, device=device)
         self._upload_bodies(sim, forward=True)
@@ -168,7 +178,8 @@ class DemGrainEffect(Effect):
         self.grain_seconds = 0.0
         self.contacts = 0
         self.wrench = np.zeros((m.nbody, 6))
-        self.columns = ("grain_force_axial", "grain_contacts", *[f"{r}_grain_torque" for r in ROTOR_NAMES])
+        self.columns = ("grain_force_axial", "grain_contacts", *[f"{r}_grain_torque" for r in ROTOR_NAMES],
+                        *([f"{n}_force_axial" for n in names] if cfg.part_forces else []))
 
     # ---- set-up ----
     def _place_machine(self, sim: Simulation, solids: Any, bed: Any) -> None:
@@ -217,7 +228,10 @@ class DemGrainEffect(Effect):
             d = sim.backend.sync_kinematics()
         v, w = body_origin_velocities(d, self.root)
         h = sim.model.opt.timestep
-        if self.batch is None:
+        if self.part_bodies is not None:  # one contact slot per part: its body's state
+            b = self.part_bodies
+            self.contact.set_poses(d.xpos[b], d.xquat[b], v[b], w[b], self.com_local[b], h)
+        elif self.batch is None:
             self.contact.set_poses(d.xpos, d.xquat, v, w, self.com_local, h)
         else:
             self.contact.set_world_poses(self.world, d.xpos, d.xquat, v, w, self.com_local, h, self.offset)
@@ -238,6 +252,10 @@ class DemGrainEffect(Effect):
             self._upload_bodies(sim)
             self.driver.run()
             self.wrench = self.contact.take_wrench()
+            if self.part_bodies is not None:
+                self.part_wrench = self.wrench
+                self.wrench = np.zeros((sim.model.nbody, 6))
+                np.add.at(self.wrench, self.part_bodies, self.part_wrench)
         else:  # the batch ran the substeps of every world: take this world's rows
             nb = sim.model.nbody
             self.wrench = self.batch.wrench[self.world * nb:(self.world + 1) * nb]
@@ -249,7 +267,10 @@ class DemGrainEffect(Effect):
         pass
 
     def slot(self, body: int) -> int:
-        """Index of MuJoCo body ``body`` of this world in the contact's pose and wrench arrays."""
+        """Index of MuJoCo body ``body`` of this world in the contact's pose arrays (with
+        ``part_forces``: of the body's first part, which carries the body's pose)."""
+        if self.part_bodies is not None:
+            return int(np.flatnonzero(self.part_bodies == body)[0])
         return self.world * self.sim_nbody + body
 
     def add_columns(self, sim: Simulation, row: dict[str, float]) -> None:
@@ -259,6 +280,9 @@ class DemGrainEffect(Effect):
             sim.backend.sync_kinematics()  # overflow/deep flags: taken by this row's guard check
         grain_wrench_columns(sim, self.wrench, row)
         row["grain_contacts"] = float(self.contacts)
+        if self.part_bodies is not None:
+            for name, f in zip(self.part_names, self.part_wrench[:, :3] @ sim.f0):
+                row[f"{name}_force_axial"] = float(f)
 
     def summary(self) -> dict[str, Any]:
         batch = {} if self.batch is None else {"batch": self.batch.info(self.world)}

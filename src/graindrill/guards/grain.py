@@ -97,7 +97,7 @@ class GrainGuard:
         a = self.actuators
         w = d.qvel[self.rotor_dof].copy()
         ctrl = sim.ctrl[a].copy()  # the targets of this step (MuJoCo-Warp's host mirror has no ctrl)
-        if self._w_prev is not None and sim.drive == "prescribed":
+        if sim.drive == "prescribed":  # also the first step: a schedule starting at t = 0 spins up in it
             # the implicit speed constraint's torque kv (w* - w) acts over the step's end speed w,
             # which is what the hinge angle advances by (machine/drive.py): exact, no law to bound
             p = m.actuator_gainprm[a, 0] * (ctrl - w) * w * m.opt.timestep
@@ -201,12 +201,15 @@ class GrainGuard:
         e0 = self.e0
         e = self.energy(sim, acc)
         w_ff = self.load_work(float(acc[gk.ACC_LOAD_Z])) if self.load_work is not None else 0.0
-        work = self.w_motor + w_ff
+        hold = sim.hold  # the held start and the traction rig's carriage act on the shell: their work counts as a driver's
+        w_hold, w_hold_abs = (hold.work, hold.work_abs) if hold is not None else (0.0, 0.0)
+        work = self.w_motor + w_ff + w_hold
         excess = sum(e.values()) - sum(e0.values()) - work
-        scale = (abs(e0["ke_grain"] + e0["ke_machine"]) + e0["elastic"] + self.w_motor_abs + abs(w_ff)
+        scale = (abs(e0["ke_grain"] + e0["ke_machine"]) + e0["elastic"] + self.w_motor_abs + abs(w_ff) + w_hold_abs
                  + abs(e["pe_grain"] + e["pe_machine"] - e0["pe_grain"] - e0["pe_machine"]))
         limit = self.config.energy_tolerance * scale + self.config.energy_floor
-        self.last = {**e, "work_motor": self.w_motor, "work_far_field": w_ff, "excess": excess, "scale": scale, "limit": limit}
+        self.last = {**e, "work_motor": self.w_motor, "work_far_field": w_ff, "work_hold": w_hold, "excess": excess, "scale": scale,
+                     "limit": limit}
         self._note(sim, "energy_excess_ratio", excess / scale if scale > 0 else 0.0)
         if excess <= limit:
             return []
@@ -234,4 +237,6 @@ class GrainGuard:
         c = self.effect.contact
         g = int(c.world_part_first[max(self.world, 0)]) + part
         bid = int(c.part_body_np[g]) % c.nbody if part < c.n_parts else -1
+        if bid >= 0 and self.effect.part_bodies is not None:  # part_forces: one contact slot per part
+            bid = int(self.effect.part_bodies[bid])
         return mujoco.mj_id2name(sim.model, mujoco.mjtObj.mjOBJ_BODY, bid) or "?"
