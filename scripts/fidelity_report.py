@@ -1,0 +1,40 @@
+"""Writes docs/fidelity.json (and prints its table) from run folders and traction-rig records.
+
+    python scripts/fidelity_report.py --runs out/ref300 out/ref240 ... [--rig out/traction/traction.json ...]
+        [--device "NVIDIA H200"] [--json docs/fidelity.json] [--merge]
+
+``--merge`` keeps the runs and rig records already in the JSON (a run of the same name is replaced).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+from graindrill.fidelity import build, table
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--runs", nargs="*", default=[], help="run folders (each with summary.json and scene.json)")
+    p.add_argument("--rig", nargs="*", default=[], help="traction.json files of graindrill traction")
+    p.add_argument("--device", default=None, help="device name to record (default: the summary's device)")
+    p.add_argument("--json", default="docs/fidelity.json", help="output JSON (default: docs/fidelity.json)")
+    p.add_argument("--merge", action="store_true", help="keep the records already in the JSON")
+    a = p.parse_args()
+    rec = build([Path(r) for r in a.runs], [Path(r) for r in a.rig], a.device)
+    out = Path(a.json)
+    if a.merge and out.is_file():
+        old = json.loads(out.read_text())
+        names = {r["name"] for r in rec["runs"]}
+        rec["runs"] = [r for r in old.get("runs", []) if r["name"] not in names] + rec["runs"]
+        srcs = {r["source"] for r in rec["rig"]}
+        rec["rig"] = [r for r in old.get("rig", []) if r["source"] not in srcs] + rec["rig"]
+    out.write_text(json.dumps(rec, indent=1) + "\n")
+    print(table(rec))
+    print(f"wrote {out}")
+
+
+if __name__ == "__main__":
+    main()

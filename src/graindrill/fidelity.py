@@ -1,0 +1,84 @@
+"""The fidelity record: free runs and traction-rig predictions beside the paper (``docs/fidelity.json``).
+
+:func:`run_record` reads one finished run folder (``summary.json`` and ``scene.json``) into the
+record the fidelity report keeps; :func:`build` merges run folders and rig records
+(``traction.json``) into ``{"paper": ..., "runs": [...], "rig": [...]}``; :func:`table`
+sets each run beside the paper's speed and slip at its rpm (spec section 6).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from collections.abc import Iterable
+from pathlib import Path
+from typing import Any
+
+#: spec section 6: mean speed (m/s) and slip of the screw-speed sweep (eta 30 deg, h 15 mm, 0.06 m deep)
+PAPER = {180.0: (0.0086, 0.98), 240.0: (0.0182, 0.9694), 300.0: (0.030, 0.959)}
+#: the goal of issue 19: mean speed within this factor of the paper's, slip within this many points
+SPEED_FACTOR, SLIP_POINTS = 1.5, 0.03
+
+
+def run_record(folder: Path, device_name: str | None = None) -> dict[str, Any]:
+    """The fidelity record of one run folder (``graindrill run --out FOLDER``)."""
+    folder = Path(folder)
+    s = json.loads((folder / "summary.json").read_text())
+    sc = json.loads((folder / "scene.json").read_text())
+    grain = sc.get("grain", {})
+    rpm = float(sc["rotors"]["screws"]["rpm"])
+    return {"name": folder.name, "rpm": rpm, "grain_diameter": grain.get("diameter"),
+            "shear_modulus_scale": grain.get("shear_modulus_scale", 1.0), "grain": sc["effects"]["grain"],
+            "drive": sc["machine"].get("drive", "servo"), "release_time": sc["pose"].get("release_time", 0.0),
+            "device": device_name or s.get("device"), "mean_speed_mps": _num(s.get("mean_speed_mps")),
+            "mean_slip": _num(s.get("mean_slip")), "steady_speed_mps": _num(s.get("steady_speed_mps")),
+            "displacement_m": _num(s.get("displacement_m")), "sim_s": s.get("sim_s"), "complete": s.get("complete"),
+            "wall_s": s.get("wall_s"), "n_particles": s.get("n_particles")}
+
+
+def _num(v: Any) -> float | None:
+    return None if v is None or (isinstance(v, float) and not math.isfinite(v)) else float(v)
+
+
+def verdict(rec: dict[str, Any]) -> dict[str, Any]:
+    """Against the paper at the run's rpm: speed ratio, slip difference, and whether both meet the goal."""
+    if rec["rpm"] not in PAPER or rec["mean_speed_mps"] is None or rec["mean_slip"] is None:
+        return {"speed_ratio": None, "slip_diff": None, "meets_goal": None}
+    v, s = PAPER[rec["rpm"]]
+    ratio = rec["mean_speed_mps"] / v
+    diff = rec["mean_slip"] - s
+    ok = (1.0 / SPEED_FACTOR <= ratio <= SPEED_FACTOR) and abs(diff) <= SLIP_POINTS
+    return {"speed_ratio": ratio, "slip_diff": diff, "meets_goal": ok}
+
+
+def build(run_folders: Iterable[Path], rig_files: Iterable[Path] = (), device_name: str | None = None) -> dict[str, Any]:
+    """The whole record: the paper's values, each run (with its verdict) and the rig predictions."""
+    runs = []
+    for f in run_folders:
+        rec = run_record(Path(f), device_name)
+        rec.update(verdict(rec))
+        runs.append(rec)
+    rig = []
+    for f in rig_files:
+        r = json.loads(Path(f).read_text())
+        rig.append({"source": str(f), "scene": r["scene"], "sets": r["sets"], "predictions": r["predictions"],
+                    "points": [{k: p[k] for k in ("rpm", "slip", "axial_speed_mps", "force_axial_N", "net_axial_N", "bodies", "torque_Nm")}
+                               for p in r["points"]]})
+    return {"paper": [{"rpm": k, "mean_speed_mps": v, "mean_slip": s} for k, (v, s) in PAPER.items()], "runs": runs, "rig": rig}
+
+
+def table(record: dict[str, Any]) -> str:
+    """A Markdown table of the runs beside the paper."""
+    head = "| run | rpm | grain | d (mm) | G scale | drive | device | sim s | mean speed (m/s) | paper | ratio | mean slip | paper | steady speed |"
+    rows = [head, "| " + " | ".join(["---"] * 14) + " |"]
+
+    def f(v: Any, fmt: str) -> str:
+        return "-" if v is None else format(v, fmt)
+
+    for r in record["runs"]:
+        v, s = PAPER.get(r["rpm"], (None, None))
+        d = None if r["grain_diameter"] is None else r["grain_diameter"] * 1e3
+        rows.append(f"| {r['name']} | {r['rpm']:g} | {r['grain']} | {f(d, '.0f')} | {f(r['shear_modulus_scale'], 'g')} | {r['drive']} | "
+                    f"{r['device']} | {f(r['sim_s'], '.2f')} | {f(r['mean_speed_mps'], '.4f')} | {f(v, '.4f')} | "
+                    f"{f(r.get('speed_ratio'), '.2f')} | {f(r['mean_slip'], '.3f')} | {f(s, '.3f')} | {f(r['steady_speed_mps'], '.4f')} |")
+    return "\n".join(rows)
