@@ -69,7 +69,8 @@ def build(run_folders: Iterable[Path], rig_files: Iterable[Path] = (), device_na
 
 def table(record: dict[str, Any]) -> str:
     """A Markdown table of the runs beside the paper."""
-    head = "| run | rpm | grain | d (mm) | G scale | drive | device | sim s | mean speed (m/s) | paper | ratio | mean slip | paper | steady speed |"
+    head = ("| run | rpm | grain | d (mm) | G scale | drive | device | sim s | mean speed (m/s) | paper | ratio | mean slip | paper "
+            "| steady speed |")
     rows = [head, "| " + " | ".join(["---"] * 14) + " |"]
 
     def f(v: Any, fmt: str) -> str:
