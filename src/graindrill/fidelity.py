@@ -26,9 +26,10 @@ def run_record(folder: Path, device_name: str | None = None) -> dict[str, Any]:
     s = json.loads((folder / "summary.json").read_text())
     sc = json.loads((folder / "scene.json").read_text())
     grain = sc.get("grain", {})
+    dem = sc["effects"]["grain"] == "dem"  # RFT has no grain size or stiffness
     rpm = float(sc["rotors"]["screws"]["rpm"])
-    return {"name": folder.name, "rpm": rpm, "grain_diameter": grain.get("diameter"),
-            "shear_modulus_scale": grain.get("shear_modulus_scale", 1.0), "grain": sc["effects"]["grain"],
+    return {"name": folder.name, "rpm": rpm, "grain_diameter": grain.get("diameter", 0.006) if dem else None,
+            "shear_modulus_scale": grain.get("shear_modulus_scale", 1.0) if dem else None, "grain": sc["effects"]["grain"],
             "drive": sc["machine"].get("drive", "servo"), "release_time": sc["pose"].get("release_time", 0.0),
             "device": device_name or s.get("device"), "mean_speed_mps": _num(s.get("mean_speed_mps")),
             "mean_slip": _num(s.get("mean_slip")), "steady_speed_mps": _num(s.get("steady_speed_mps")),
@@ -61,7 +62,7 @@ def build(run_folders: Iterable[Path], rig_files: Iterable[Path] = (), device_na
     rig = []
     for f in rig_files:
         r = json.loads(Path(f).read_text())
-        rig.append({"source": str(f), "scene": r["scene"], "sets": r["sets"], "predictions": r["predictions"],
+        rig.append({"source": Path(f).parent.name, "scene": r["scene"], "sets": r["sets"], "predictions": r["predictions"],
                     "points": [{k: p[k] for k in ("rpm", "slip", "axial_speed_mps", "force_axial_N", "net_axial_N", "bodies", "torque_Nm")}
                                for p in r["points"]]})
     return {"paper": [{"rpm": k, "mean_speed_mps": v, "mean_slip": s} for k, (v, s) in PAPER.items()], "runs": runs, "rig": rig}
