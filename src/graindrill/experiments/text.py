@@ -67,8 +67,16 @@ def _head(data: dict[str, Any]) -> str:
             by_sets.setdefault(tuple(g.get("sets", run["sets"])), []).append(g["name"])
         which = "; ".join(f"{', '.join(ns)}: " + (" ".join(f"`--set {x}`" for x in k) or "no `--set`") for k, ns in by_sets.items())
         lines.append(f"- `{run['preset']}` {run['experiment']} ({which}): grain model `{run['grain_model']}`, "
-                     f"{run['backend']} on {run['device']} ({run['host']}), {run['duration_s']:g} s simulated.")
+                     f"{run['backend']} on {run['device']} ({run['host']}), {run['duration_s']:g} s simulated, "
+                     f"{_drive(run)}.")
     return "\n".join(lines) + "\n"
+
+
+def _drive(run: dict) -> str:
+    """How the run's rotors were driven and its machine started (runs recorded before the drive modes: servo, free)."""
+    drive = run.get("drive", "servo")
+    release = run.get("release_s", 0.0)
+    return f"{drive} drive, " + (f"shell held until {release:g} s" if release > 0 else "shell free from t = 0")
 
 
 def _groups() -> str:
