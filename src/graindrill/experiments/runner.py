@@ -204,7 +204,8 @@ def collect(experiment: str, preset: str, sets: Sequence[str], runs: Sequence[Gr
     return {
         "experiment": experiment, "preset": preset, "preset_doc": PRESETS[preset].doc, "sets": list(sets),
         "grain_model": first.effects.grain, "device": first.physics.device, "backend": first.physics.backend,
-        "duration_s": first.duration, "drive": first.machine.drive, "release_s": first.pose.release_time, "host": f"{platform.machine()} {platform.processor() or platform.system()}",
+        "duration_s": first.duration, "drive": first.machine.drive, "release_s": first.pose.release_time,
+        "host": f"{platform.machine()} {platform.processor() or platform.system()}",
         "filter": {"kind": "savitzky-golay", "window_s": WINDOW_S, "order": ORDER},
         "batches": [{"mode": b.mode, "why_sequential": b.why_sequential, "groups": [r.group.name for r in b.runs],
                      "bed": json.loads(b.key)["table"]} for b in batches],
