@@ -13,7 +13,6 @@ import dataclasses
 import math
 import sys
 import time
-from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import mujoco
@@ -102,11 +101,12 @@ class DemGrainEffect(Effect):
         bed_params = bed_params_for(scene, cfg)
         t0 = time.perf_counter()
         if cfg.particles:
-            bed = load_particles(cfg.particles, bed_params)
+            bed = load_particles(cfg.particles, bed_params, scene.guards.max_overlap)
         elif cfg.bin == "none":
             raise InputError("grain.particles", "", "an npz file of particles when grain.bin = 'none' (no bed is poured without walls)")
         else:
-            bed = load_or_make_bed(bed_params, device=device, progress=lambda s: print(s, file=sys.stderr))
+            bed = load_or_make_bed(bed_params, device=device, progress=lambda s: print(s, file=sys.stderr), prefix="grain.",
+                                   max_neighbors=cfg.max_neighbors, skin=cfg.skin)
         walls = None if cfg.bin == "none" else bed_params.make_bin()
         self.bed_seconds = time.perf_counter() - t0
         self.bed_info = dict(bed.info)
@@ -300,28 +300,13 @@ class SubstepDriver:
             self._warm = True
 
 
-def load_particles(path: str, params: Any) -> Any:
+def load_particles(path: str, params: Any, max_overlap: float = 1.0) -> Any:
     """A :class:`~graindrill.grain.bed.Bed` from a particle file (see ``GrainConfig.particles``):
-    a saved bed as it is (history included), or bare arrays (at rest unless ``v``/``w``; no history)."""
-    from graindrill.grain.bed import Bed, load_bed
+    a saved bed as it is (history included), or bare arrays (at rest unless ``v``/``w``; no history);
+    checked by :func:`graindrill.grain.particles_file.load_particles`."""
+    from graindrill.grain.particles_file import load_particles as load
 
-    file = Path(path)
-    if not file.is_file():
-        raise InputError("grain.particles", path, "an existing .npz file")
-    with np.load(file) as z:
-        if "meta" in z.files:
-            return load_bed(file)
-        if "x" not in z.files or "radius" not in z.files:
-            raise InputError("grain.particles", path, "an npz file with arrays x (N,3) and radius (N,)")
-        x = np.asarray(z["x"], dtype=np.float64).reshape(-1, 3)
-        n = len(x)
-        radius = np.broadcast_to(np.asarray(z["radius"], dtype=np.float64), (n,)).copy()
-        v = np.asarray(z["v"], dtype=np.float64).reshape(n, 3) if "v" in z.files else np.zeros((n, 3))
-        w = np.asarray(z["w"], dtype=np.float64).reshape(n, 3) if "w" in z.files else np.zeros((n, 3))
-        material = np.asarray(z["material"], dtype=np.int32).reshape(n) if "material" in z.files else np.zeros(n, np.int32)
-    empty = {"pairs": np.zeros((0, 2), np.int64), "pair_spring": np.zeros((0, 3)),
-             "walls": np.zeros((0, 2), np.int64), "wall_spring": np.zeros((0, 3))}
-    return Bed(params, x, v, w, radius, material, empty, {"n": n, "source": str(file), "cached": False})
+    return load(path, params, params.table().n, max_overlap)
 
 
 def _remap_history(history: dict[str, np.ndarray], old_to_new: np.ndarray) -> dict[str, np.ndarray]:

@@ -29,6 +29,7 @@ import numpy as np
 
 from graindrill.errors import InputError, SimulationError
 from graindrill.fields import build, param, validate
+from graindrill.grain.bed_checks import check_pour
 from graindrill.grain.materials import SOYBEAN, SOYBEAN_SOYBEAN, SOYBEAN_STEEL, STEEL, MaterialTable
 from graindrill.grain.solver import DemSolver
 from graindrill.grain.state import GrainState
@@ -146,9 +147,12 @@ def pour_positions(params: BedParams, radius: np.ndarray, rng: np.random.Generat
     return x
 
 
-def make_bed(params: BedParams, device: str = "cpu", progress: Callable[[str], None] | None = None) -> Bed:
-    """Pour and settle a bed (no cache)."""
-    validate(params, "bed.")
+def make_bed(params: BedParams, device: str = "cpu", progress: Callable[[str], None] | None = None, prefix: str = "bed.",
+             max_neighbors: int | None = None, skin: float | None = None) -> Bed:
+    """Pour and settle a bed (no cache). ``prefix`` names the keys in messages (``bed.`` or
+    ``grain.``); ``max_neighbors`` and ``skin`` (None: the solver's defaults) set its neighbour list."""
+    validate(params, prefix)
+    check_pour(params, device, prefix, max_neighbors or 20)
     rng = np.random.default_rng(params.seed)
     n = params.n_particles()
     r = 0.5 * params.diameter * (1.0 + params.spread * rng.uniform(-1.0, 1.0, size=n))
@@ -159,7 +163,10 @@ def make_bed(params: BedParams, device: str = "cpu", progress: Callable[[str], N
     table = params.table()
     a = GrainState.from_numpy(x, r, density=table.materials[0].density, v=v, precision=params.precision, device=device)
     b = a.twin()
-    cfg = DemSolver.Config(precision=params.precision, device=device, dt_safety=params.dt_safety)
+    extra: dict = {} if max_neighbors is None else {"max_neighbors": max_neighbors}
+    if skin is not None:
+        extra["skin"] = skin
+    cfg = DemSolver.Config(precision=params.precision, device=device, dt_safety=params.dt_safety, **extra)
     sol = DemSolver(cfg, table, params.make_bin(), a)
     g = 9.8
     top = float(x[:, 2].max())
@@ -180,9 +187,10 @@ def make_bed(params: BedParams, device: str = "cpu", progress: Callable[[str], N
         if calm >= SETTLE_CHECKS:
             break
         if t >= params.max_time:
+            fix = ("raise --max-time or --ke-threshold" if prefix == "bed." else
+                   f"lower {prefix}dt_safety (0.2 settles) or raise {prefix}ke_threshold")
             raise SimulationError(
-                f"bed did not settle in {params.max_time} s (mean KE {ke:.3e} J > {params.ke_threshold:.1e} J): "
-                "raise bed.max_time or bed.ke_threshold"
+                f"bed did not settle in {params.max_time} s (mean KE {ke:.3e} J > {params.ke_threshold:.1e} J): {fix}"
             )
         sol.check(a)
     host = a.to_numpy()
@@ -252,35 +260,33 @@ def bed_path(params: BedParams) -> Path:
 
 
 def save_bed(bed: Bed, path: Path) -> None:
-    arrays = dict(x=bed.x, v=bed.v, w=bed.w, radius=bed.radius, material=bed.material)
-    arrays.update({f"history_{k}": v for k, v in bed.history.items()})
-    meta = json.dumps({"params": dataclasses.asdict(bed.params), "info": bed.info})
-    tmp = path.with_name(path.name + ".tmp.npz")
-    np.savez_compressed(tmp, meta=np.array(meta), **arrays)
-    tmp.replace(path)
+    """Write ``bed`` to ``path``, atomically, with its key and checksum (:mod:`graindrill.grain.bed_cache`)."""
+    from graindrill.grain.bed_cache import save_bed as save
+
+    save(bed, path)
 
 
 def load_bed(path: Path) -> Bed:
-    with np.load(path) as z:
-        meta = json.loads(str(z["meta"]))
-        hist = {k[len("history_") :]: z[k] for k in z.files if k.startswith("history_")}
-        p = meta["params"]
-        p["size"] = tuple(p["size"])
-        params = build(BedParams, p, "bed.")
-        return Bed(params, z["x"], z["v"], z["w"], z["radius"], z["material"], hist, meta["info"])
+    """Read a bed file written by :func:`save_bed`; an unusable file raises
+    :class:`~graindrill.grain.bed_cache.BedFileError` naming it."""
+    from graindrill.grain.bed_cache import load_bed as load
+
+    return load(path)
 
 
-def load_or_make_bed(params: BedParams, device: str = "cpu", progress: Callable[[str], None] | None = None, refresh: bool = False) -> Bed:
-    """The cached bed for ``params``, made (and cached) if absent or ``refresh``."""
-    path = bed_path(params)
-    if path.exists() and not refresh:
-        bed = load_bed(path)
-        bed.info["cached"] = True
-        return bed
-    bed = make_bed(params, device, progress)
-    save_bed(bed, path)
-    bed.info["cached"] = False
-    return bed
+def load_or_make_bed(params: BedParams, device: str = "cpu", progress: Callable[[str], None] | None = None, refresh: bool = False,
+                     prefix: str = "bed.", max_neighbors: int | None = None, skin: float | None = None) -> Bed:
+    """The cached bed for ``params``, made (and cached) if absent, unusable or ``refresh``.
+
+    ``prefix`` names the keys in error messages (``bed.`` for ``graindrill bed``, ``grain.`` for
+    a scene); ``max_neighbors`` and ``skin`` set the pour's neighbour list (not part of the key:
+    they do not change the bed). Concurrent runs pour a bed once (see :mod:`graindrill.grain.bed_cache`).
+    """
+    from graindrill.grain.bed_cache import cached_bed
+
+    check_pour(params, device, prefix, max_neighbors or 20)
+    return cached_bed(params, bed_path(params), lambda: make_bed(params, device, progress, prefix, max_neighbors, skin),
+                      refresh=refresh, progress=progress)
 
 
 def bulk_packing(x: np.ndarray, radius: np.ndarray, b: Bin, samples: int = 40000) -> float:
@@ -293,12 +299,14 @@ def bulk_packing(x: np.ndarray, radius: np.ndarray, b: Bin, samples: int = 40000
     lo, hi = b.bounds()
     top = float(np.quantile(x[:, 2], 0.98)) - 3.0 * d
     z0 = lo[2] + 2.0 * d
-    if top <= z0:
+    if top <= z0 or min(hi[0] - lo[0], hi[1] - lo[1]) <= 4.0 * d:
         return float("nan")
     rng = np.random.default_rng(12345)
     pts = rng.uniform([lo[0] + 2 * d, lo[1] + 2 * d, z0], [hi[0] - 2 * d, hi[1] - 2 * d, top], size=(samples, 3))
     pts = pts[b.inside(pts[:, :2], 2.0 * d)]
     near = (x[:, 2] > z0 - 2 * d) & (x[:, 2] < top + 2 * d)
+    if len(pts) == 0 or not near.any():  # a bin too small for an interior: no read-out
+        return float("nan")
     return float(points_inside_spheres(pts, x[near], radius[near]).mean())
 
 
@@ -378,6 +386,10 @@ def bed_command(argv: list[str]) -> int:
     if ns.count is not None:
         table["count"] = ns.count
     params = build(BedParams, table, "bed.")
+    if ns.out:  # before the pour, not after it
+        from graindrill.preflight import check_writable_file
+
+        check_writable_file(Path(ns.out), "--out")
     bed = load_or_make_bed(params, ns.device, progress=lambda s: print(s, flush=True), refresh=ns.refresh)
     src = "cache" if bed.info.get("cached") else "poured"
     print(f"bed: {len(bed.x)} particles ({src}) at {bed_path(params)}; packing fraction {bed.info['packing_fraction']:.3f}")
