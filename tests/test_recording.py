@@ -135,7 +135,7 @@ def test_view_command(tmp_path, capsys, monkeypatch):
     assert main(["view", str(tmp_path / "missing.rrd")]) == 2
     assert "file" in capsys.readouterr().err
     f = tmp_path / "x.rrd"
-    f.write_bytes(b"")
+    f.write_bytes(b"RRF2" + bytes(12))  # a Rerun file header (graindrill view checks it)
     monkeypatch.delenv("DISPLAY", raising=False)
     monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
     assert main(["view", str(f)]) == 0

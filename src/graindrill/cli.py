@@ -29,9 +29,15 @@ def _run(args: argparse.Namespace) -> int:
     from graindrill.simulation import Simulation
 
     out = Path(args.out) if args.out else Path(scene.output.dir or Path("out") / scene.name)
+    from graindrill.outputs import json_safe
+    from graindrill.preflight import check_run_paths
+
+    check_run_paths(scene, out, args)
     sim = Simulation(scene)
+    _STAGE[0] = "run"  # from here on the outputs exist
     summary = sim.run(out, progress=not args.quiet)
-    print(json.dumps({k: summary[k] for k in ("sim_s", "wall_s", "displacement_m", "mean_speed_mps", "mean_slip", "n_particles")}))
+    print(json.dumps(json_safe({k: summary[k] for k in ("sim_s", "wall_s", "displacement_m", "mean_speed_mps", "mean_slip",
+                                                        "n_particles")})))
     print(f"wrote {out / 'timeseries.csv'} and {out / 'summary.json'}")
     if summary.get("recording_file"):
         print(f"wrote {summary['recording_file']} (graindrill view {summary['recording_file']})")
@@ -49,9 +55,9 @@ def _view(args: argparse.Namespace) -> int:
     import shutil
     import subprocess
 
-    path = Path(args.file)
-    if not path.is_file():
-        raise InputError("file", str(path), "an existing .rrd file (graindrill run --rrd FILE writes one)")
+    from graindrill.preflight import check_rrd
+
+    path = check_rrd(Path(args.file))
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     cmd = [exe, str(path)] if Path(exe).is_file() else [sys.executable, "-m", "rerun", str(path)]
     if args.print_only or not _has_display():
@@ -111,6 +117,10 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+#: what an interrupt stops: "setup" (building the scene, pouring a bed: nothing written) or "run"
+_STAGE = ["setup"]
+
+
 def _terminate(signum: int, frame: object) -> None:
     raise KeyboardInterrupt  # closes the outputs as Ctrl-C does
 
@@ -119,6 +129,7 @@ def main(argv: list[str] | None = None) -> int:
     import signal
 
     argv = list(sys.argv[1:] if argv is None else argv)
+    _STAGE[0] = "setup"
     if signal.getsignal(signal.SIGTERM) == signal.SIG_DFL:
         signal.signal(signal.SIGTERM, _terminate)
     try:
@@ -137,7 +148,12 @@ def main(argv: list[str] | None = None) -> int:
         print(f"graindrill: run stopped: {exc}", file=sys.stderr)
         return 3
     except KeyboardInterrupt:
-        print("graindrill: interrupted; outputs written so far are valid", file=sys.stderr)
+        if _STAGE[0] == "run":
+            print("graindrill: interrupted; outputs written so far are valid (summary.json says \"complete\": false)",
+                  file=sys.stderr)
+        else:
+            print("graindrill: interrupted before the run started (building the scene or pouring the bed); nothing was "
+                  "written and no bed was cached", file=sys.stderr)
         return 130
 
 

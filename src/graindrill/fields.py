@@ -49,8 +49,8 @@ def allowed_text(f: dataclasses.Field) -> str:
         return "a string"
     if lo is None and hi is None:
         return "any finite value" + unit
-    left = "(" if m.get("lo_open") else "["
-    right = ")" if m.get("hi_open") else "]"
+    left = "(" if m.get("lo_open") or lo is None else "["  # an infinite end is never allowed
+    right = ")" if m.get("hi_open") or hi is None else "]"
     lo_s = "-inf" if lo is None else f"{lo:g}"
     hi_s = "inf" if hi is None else f"{hi:g}"
     return f"{left}{lo_s}, {hi_s}{right}{unit}"

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import os
 from pathlib import Path
+from typing import Any
 
 from graindrill.errors import InputError
 
@@ -51,3 +52,29 @@ def read_text(path: Path, field: str) -> str:
         raise InputError(field, str(path), f"a UTF-8 text file (byte {exc.start} is not UTF-8)") from None
     except OSError as exc:
         raise InputError(field, str(path), f"a readable file ({exc.strerror or exc})") from None
+
+
+def check_run_paths(scene: Any, out: Path, args: Any) -> None:
+    """``graindrill run``'s output folder and recording file, before the scene is built."""
+    check_writable_dir(out, "--out" if getattr(args, "out", None) else ("output.dir" if scene.output.dir else "name"))
+    if out.exists() and not out.is_dir():  # pragma: no cover (check_writable_dir says so first)
+        raise InputError("--out", str(out), "a directory")
+    if scene.effects.recording and scene.recording.file:
+        check_writable_file(Path(scene.recording.file), "--rrd" if getattr(args, "rrd", None) else "recording.file")
+
+
+RRD_MAGIC = (b"RRF2", b"RRF0", b"RRIO")
+
+
+def check_rrd(path: Path) -> Path:
+    """An existing Rerun recording (its first bytes are Rerun's file magic)."""
+    if not path.is_file():
+        raise InputError("file", str(path), "an existing .rrd file (graindrill run --rrd FILE writes one)")
+    try:
+        with open(path, "rb") as fh:
+            head = fh.read(4)
+    except OSError as exc:
+        raise InputError("file", str(path), f"a readable .rrd file ({exc.strerror or exc})") from None
+    if head not in RRD_MAGIC:
+        raise InputError("file", str(path), "a Rerun recording (.rrd, starting with the bytes RRF2); this file is not one")
+    return path

@@ -194,6 +194,9 @@ class Scene:
             raise InputError("far_field.depth", ff.depth, "> 0 m, or far_field.pressure set, when effects.far_field is on", source)
         if self.sensors and not self.effects.sensors:
             raise InputError("sensors", dict(self.sensors), "no [sensors] table unless effects.sensors is true", source)
+        from graindrill.scene_checks import check_scene
+
+        check_scene(self, source)
         if self.output.interval < self.physics.timestep:
             raise InputError("output.interval", self.output.interval, f">= physics.timestep = {self.physics.timestep:g} s", source)
 
@@ -316,8 +319,10 @@ def load_scene(path: str | Path | None, overrides: list[str] | tuple[str, ...] =
         else:
             raise InputError("scene", str(path), "an existing .toml file, or a scene name in " + str(scenes_dir()), None)
         source = str(path)
+    from graindrill.preflight import read_text
+
     try:
-        data = tomllib.loads(path.read_text())
+        data = tomllib.loads(read_text(path, "scene"))
     except tomllib.TOMLDecodeError as exc:
         raise InputError("scene", str(path), f"valid TOML ({exc})", None) from None
     parsed = [parse_override(item) for item in overrides]
@@ -327,4 +332,7 @@ def load_scene(path: str | Path | None, overrides: list[str] | tuple[str, ...] =
         if key != "preset":
             _set_dotted(data, key, value)
     data["preset"] = preset
-    return _validate(data, source)
+    from graindrill.scene_checks import blame_overrides
+
+    with blame_overrides([k for k, _ in parsed]):  # an error in a --set key says --set, not the file
+        return _validate(data, source)

@@ -46,7 +46,22 @@ def experiment_command(argv: list[str]) -> int:
     """Entry point of ``graindrill experiment``; returns the exit status."""
     args = build_parser().parse_args(argv)
     if args.what == "report":
+        import importlib.util
+
         from graindrill.experiments.report import report
+        from graindrill.preflight import check_writable_dir
+
+        docs = Path(args.docs)
+        if not (docs / "experiments_data.json").is_file() and not args.results:
+            raise InputError("--docs", str(docs), "a folder holding experiments_data.json (the repository's docs/), or results "
+                                                  "to merge into a new one")
+        check_writable_dir(docs, "--docs")
+        if not args.no_figures and importlib.util.find_spec("matplotlib") is None:
+            raise InputError("--no-figures", False, "set when matplotlib is not installed (pip install matplotlib, or "
+                                                    "graindrill experiment report --no-figures)")
+        for r in args.results:
+            if not Path(r).exists():
+                raise InputError("results", r, "existing results.json files or folders holding them")
 
         for path in report([Path(r) for r in args.results], Path(args.docs), make_figures=not args.no_figures):
             print(f"wrote {path}")

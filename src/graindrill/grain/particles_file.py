@@ -98,8 +98,8 @@ def load_particles(path: str, params: Any, n_materials: int, max_overlap: float 
                 if "x" not in z.files or "radius" not in z.files:
                     raise InputError(FIELD, path, "an npz file with arrays x (N,3) and radius (N,)")
                 x = _array(z, "x", path, np.float64)
-                if x.ndim != 2 or x.shape[1] != 3 or len(x) == 0:
-                    raise InputError(FIELD, path, f"x of shape (N,3) with N >= 1, not {x.shape}")
+                if x.ndim != 2 or x.shape[1] != 3:
+                    raise InputError(FIELD, path, f"x of shape (N,3), not {x.shape}")
                 n = len(x)
                 radius = _array(z, "radius", path, np.float64)
                 if radius.ndim == 0:
@@ -123,6 +123,8 @@ def load_particles(path: str, params: Any, n_materials: int, max_overlap: float 
                 history = {"pairs": np.zeros((0, 2), np.int64), "pair_spring": np.zeros((0, 3)),
                            "walls": np.zeros((0, 2), np.int64), "wall_spring": np.zeros((0, 3))}
                 info = {"n": n, "source": str(file), "cached": False}
+    except InputError:
+        raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, KeyError) as exc:
         raise InputError(FIELD, path, f"a readable npz file ({type(exc).__name__}: {exc})") from None
     for name, a in (("x", x), ("radius", radius), ("v", v), ("w", w)):
