@@ -25,6 +25,7 @@ from graindrill.kinematics import heading_pitch, quat_from_heading_pitch_roll, r
 from graindrill.machine.mjcf import build_model
 from graindrill.machine.model_file import load_model_file
 from graindrill.machine.params import ROTOR_NAMES, RPM
+from graindrill.machine.start_checks import check_start
 from graindrill.outputs import TimeseriesWriter, write_json_atomic
 from graindrill.scene import Scene
 
@@ -42,7 +43,7 @@ class Simulation:
         effects_mod.check_available(scene)
         phys = scene.physics
         if phys.model:
-            self.model: mujoco.MjModel = load_model_file(phys.model)
+            self.model: mujoco.MjModel = load_model_file(phys.model, floor=phys.floor)
             self.model.opt.timestep = phys.timestep
         else:
             self.model = build_model(self.params, timestep=phys.timestep, floor=phys.floor, floor_z=0.0)
@@ -73,6 +74,7 @@ class Simulation:
             if attach is not None:
                 attach(self)
         mujoco.mj_forward(m, self.data)
+        check_start(self)  # a servo that cannot run backwards, a start above the floor
         self.q0 = self.shell_quat().copy()
         self.p0 = self.shell_pos().copy()
         self.f0 = rotmat(self.q0)[:, 0].copy()
