@@ -106,7 +106,7 @@ class DemGrainEffect(Effect):
             raise InputError("grain.particles", "", "an npz file of particles when grain.bin = 'none' (no bed is poured without walls)")
         else:
             bed = load_or_make_bed(bed_params, device=device, progress=lambda s: print(s, file=sys.stderr), prefix="grain.",
-                                   max_neighbors=cfg.max_neighbors, skin=cfg.skin)
+                                   max_neighbors=max(cfg.max_neighbors, 20), skin=cfg.skin)  # the pour: at least the default
         walls = None if cfg.bin == "none" else bed_params.make_bin()
         self.bed_seconds = time.perf_counter() - t0
         self.bed_info = dict(bed.info)

@@ -28,6 +28,14 @@ import warp as wp
 from graindrill.errors import InputError
 
 MAX_CAPACITY = 32
+
+
+def overflow_fix(needed: int) -> str:
+    """What to change after a neighbour-list overflow where a particle needed ``needed`` slots."""
+    if needed <= MAX_CAPACITY:
+        return f"raise grain.max_neighbors to {needed} or more (<= {MAX_CAPACITY}), or lower grain.skin"
+    return (f"a particle needs {needed} slots, more than the most a list holds ({MAX_CAPACITY}): the grain overlaps too much; "
+            "raise grain.shear_modulus_scale (stiffer grain) or lower grain.skin")
 MAX_DIM = 1024  # cells per axis (10-bit Morton coordinates)
 FLAG_OVERFLOW, FLAG_MAX_NEEDED, FLAG_REBUILDS = 1, 2, 3
 

@@ -5,7 +5,7 @@ or bare arrays: ``x`` (N,3) m, ``radius`` (N,) or a scalar, m, optional ``v``, `
 m/s and rad/s, ``material`` (N,) integer indices into the material table. Every defect is
 one :class:`~graindrill.errors.InputError` naming ``grain.particles``: not an npz file, wrong
 shapes, non-finite or non-positive values, material indices out of range, and particles that
-overlap by more than ``guards.max_overlap`` of the smaller radius (the overlap guard's bound) (coincident centres included), which
+overlap by more than half of ``guards.max_overlap`` of the smaller radius (the overlap guard's bound) (coincident centres included), which
 no time step could integrate.
 """
 
@@ -19,8 +19,11 @@ import numpy as np
 from graindrill.errors import InputError
 
 FIELD = "grain.particles"
-#: default bound on pair overlaps (r_i + r_j - d) / min(r_i, r_j) at load (a scene passes guards.max_overlap)
+#: default guards.max_overlap (a scene passes its own)
 LOAD_MAX_OVERLAP = 1.0
+#: a start may overlap by at most this fraction of guards.max_overlap (pair overlap (r_i + r_j - d) /
+#: min(r_i, r_j)); a settled bed of the default soft grain overlaps by about 0.03
+START_FRACTION = 0.5
 
 
 def pair_overlaps(x: np.ndarray, radius: np.ndarray) -> tuple[float, int, int]:
@@ -136,8 +139,10 @@ def load_particles(path: str, params: Any, n_materials: int, max_overlap: float 
         bad = int(np.flatnonzero((material < 0) | (material >= n_materials))[0])
         raise InputError(FIELD, path, f"material indices in [0, {n_materials - 1}] (particle {bad} has {int(material[bad])})")
     ov, i, j = pair_overlaps(x, radius)
-    if ov > max_overlap:
-        raise InputError(FIELD, path, f"particles that overlap by at most {max_overlap:g} of the smaller radius; particles {i} "
-                                      f"and {j} overlap by {ov:.3g} (centres {np.linalg.norm(x[i] - x[j]):.3g} m apart): "
-                                      "separate them, or pour a bed (graindrill bed --out FILE)")
+    bound = START_FRACTION * max_overlap
+    if ov > bound:
+        raise InputError(FIELD, path, f"particles that overlap by at most {bound:g} of the smaller radius (half of "
+                                      f"guards.max_overlap = {max_overlap:g}); particles {i} and {j} overlap by {ov:.3g} (centres "
+                                      f"{np.linalg.norm(x[i] - x[j]):.3g} m apart): separate them, or pour a bed "
+                                      "(graindrill bed --out FILE)")
     return Bed(params, x, v, w, radius, material, history, info)

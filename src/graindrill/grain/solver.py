@@ -26,7 +26,16 @@ from graindrill.errors import InputError, SimulationError
 from graindrill.fields import param, validate
 from graindrill.grain import contact
 from graindrill.grain.materials import PAIR_WIDTH, MaterialTable
-from graindrill.grain.neighbors import FLAG_MAX_NEEDED, FLAG_OVERFLOW, Grid, NeighborList, cell_size, export_history, import_history
+from graindrill.grain.neighbors import (
+    FLAG_MAX_NEEDED,
+    FLAG_OVERFLOW,
+    Grid,
+    NeighborList,
+    cell_size,
+    export_history,
+    import_history,
+    overflow_fix,
+)
 from graindrill.grain.neighbors import kernels as nbr_kernels
 from graindrill.grain.state import GrainState, scalar_type
 from graindrill.grain.timestep import DEFAULT_SAFETY, check_dt, default_dt, max_dt, min_rayleigh_time
@@ -462,7 +471,7 @@ class DemSolver:
             raise SimulationError(
                 f"grain neighbour list overflow: {int(f[FLAG_OVERFLOW])} pairs did not fit (a particle needed "
                 f"{int(f[FLAG_MAX_NEEDED])} slots, capacity grain.max_neighbors = {self.nl.capacity}); "
-                "raise grain.max_neighbors (<= 32) or lower grain.skin"
+                + overflow_fix(int(f[FLAG_MAX_NEEDED]))
             )
         if state is not None and not np.all(np.isfinite(state.x.numpy())):
             raise SimulationError("grain state has non-finite positions: lower grain.dt or check the contact parameters")

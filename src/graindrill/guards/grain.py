@@ -28,13 +28,18 @@ import numpy as np
 import warp as wp
 
 from graindrill.coupling.contact_kernels import FLAG_DEEP, FLAG_OVERLAP, FLAG_SLOT_OVERFLOW, OVERLAP_SCALE
-from graindrill.grain.neighbors import FLAG_MAX_NEEDED, FLAG_OVERFLOW
+from graindrill.grain.neighbors import FLAG_MAX_NEEDED, FLAG_OVERFLOW, overflow_fix
 from graindrill.guards import Trip
 from graindrill.guards import kernels as gk
 
 if TYPE_CHECKING:
     from graindrill.scene import Guards as GuardsConfig
     from graindrill.simulation import Simulation
+
+
+#: a start with grain overlaps beyond this fraction of the radius is named as the likely cause of
+#: a blow-up (a settled bed of the default soft grain overlaps by about 0.03)
+START_OVERLAP = 0.1
 
 
 class GrainGuard:
@@ -67,6 +72,7 @@ class GrainGuard:
         self.w_motor_abs = 0.0
         self._w_prev: np.ndarray | None = None
         self.e0: dict[str, float] | None = None
+        self.overlap0 = 0.0  # largest grain overlap / radius at t = 0 (set by start)
         self.last: dict[str, float] = {}
         self.world = -1  # all particles; a world index once joined to a batch (join_batch)
         self.world_of_pid = wp.zeros(1, dtype=wp.int32, device=dev)
@@ -135,8 +141,17 @@ class GrainGuard:
                 "elastic": float(acc[gk.ACC_ELASTIC]), "ke_machine": float(d.energy[1]), "pe_machine": float(d.energy[0])}
 
     def start(self, sim: Simulation) -> None:
-        """Take the energy baseline (called once the backend exists, before the first step)."""
+        """Take the energy baseline (called once the backend exists, before the first step).
+
+        The neighbour list is built first (the rebuild the first step would do, done now), so the
+        baseline counts the elastic energy of every contact present at t = 0 and the overlap guard
+        sees them at the first check; a bare ``x``/``radius`` file has no imported contacts, and a
+        baseline without them read the settled bed's elastic energy as energy from nowhere."""
+        sol = self.solver
+        if self.world < 0 and sol.n and int(sol.nl.rebuild.numpy()[0]):
+            sol._rebuild(self.effect.state, self.effect.state_b)
         acc, _ = self.reduce()
+        self.overlap0 = float(acc[gk.ACC_MAX_OVERLAP])
         self.e0 = self.energy(sim, acc)
         if self.load_work is not None:
             self.load_work(float(acc[gk.ACC_LOAD_Z]))  # baseline of the far-field work
@@ -149,6 +164,15 @@ class GrainGuard:
         return trips
 
     def _trips(self, sim: Simulation) -> list[Trip]:
+        trips = self._raw_trips(sim)
+        if self.overlap0 > START_OVERLAP:  # the likely cause is the initial state, not the step
+            why = (f"the particles started overlapping by up to {self.overlap0:.3g} of the radius (grain.particles): separate them "
+                   "or start from a poured bed (graindrill bed --out FILE); else ")
+            trips = [dataclasses.replace(t, fix=why + t.fix) if t.guard in ("nonfinite_grain", "energy", "domain", "overlap") else t
+                     for t in trips]
+        return trips
+
+    def _raw_trips(self, sim: Simulation) -> list[Trip]:
         cfg, trips = self.config, []
         acc, idx = self.reduce()
         if idx[gk.IDX_NONFINITE]:
@@ -184,7 +208,8 @@ class GrainGuard:
         if int(nf[FLAG_OVERFLOW]) > self.overflow_seen:
             self.overflow_seen = int(nf[FLAG_OVERFLOW])
             trips.append(Trip("neighbor_overflow", f"a particle needing {int(nf[FLAG_MAX_NEEDED])} slots", float(nf[FLAG_OVERFLOW]),
-                              0.0, f"neighbour pairs did not fit: raise grain.max_neighbors (now {self.solver.nl.capacity}, <= 32)"))
+                              0.0, f"neighbour pairs did not fit (grain.max_neighbors = {self.solver.nl.capacity}): "
+                              + overflow_fix(int(nf[FLAG_MAX_NEEDED]))))
         trips += self._energy_trip(sim, acc)
         return trips
 
