@@ -147,3 +147,33 @@ def test_heavily_overlapping_particles_are_caught_at_load_and_the_advice_works(t
     np.savez(tmp_path / "ok.npz", x=x, radius=np.full(len(x), r))
     summary, _, _ = run(scene(tmp_path / "ok.npz"), tmp_path / "b")
     assert summary["complete"]
+
+
+def test_domain_advice_clears_it(tmp_path):
+    """A grain outside the box wall (x = 0.3 m, wall at 0.225 m): the domain guard names
+    grain.size; a box that holds it (0.7 m) clears the trip."""
+    rng = np.random.default_rng(0)
+    x = np.column_stack([rng.uniform(-0.1, 0.1, 21), rng.uniform(-0.1, 0.1, 21), 0.02 + 0.04 * np.arange(21)])
+    x[20] = [0.3, 0.0, 0.1]
+    np.savez(tmp_path / "p.npz", x=x, radius=np.full(21, 0.015))
+
+    def scene(size):
+        return {"name": "domain", "duration": 0.01, "pose": {"position": [0.0, 0.0, 3.0]}, "physics": {"timestep": 4e-4},
+                "effects": {"grain": "dem"}, "grain": dict(bin="box", size=size, particles=str(tmp_path / "p.npz"), shear_modulus_scale=0.01)}
+
+    with pytest.raises(GuardError) as exc:
+        run(scene([0.45, 0.45]), tmp_path / "a")
+    assert exc.value.guard == "domain" and "grain.size" in advice_keys(exc.value.fix)
+    summary, _, _ = run(scene([0.7, 0.7]), tmp_path / "b")
+    assert summary["complete"]
+
+
+def test_overlap_advice_clears_it(tmp_path):
+    """Screws at 900 rpm with guards.max_overlap = 0.15 trip the overlap guard (about 0.03 s);
+    the advice's 'reduce the load (rotor speeds)' at 300 rpm clears it over the same time."""
+    with pytest.raises(GuardError) as exc:
+        run(buried(0.06, screws={"rpm": 900.0, "start": 0.02}, guards={"max_overlap": 0.15}), tmp_path / "a")
+    assert exc.value.guard == "overlap" and "rotor speeds" in exc.value.fix
+    advice_keys(exc.value.fix)
+    summary, _, _ = run(buried(0.06, screws={"rpm": 300.0, "start": 0.02}, guards={"max_overlap": 0.15}), tmp_path / "b")
+    assert summary["complete"]

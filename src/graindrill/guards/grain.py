@@ -181,7 +181,7 @@ class GrainGuard:
         if idx[gk.IDX_OUTSIDE]:
             trips.append(Trip("domain", self._particle(int(idx[gk.IDX_OUTSIDE_FIRST])), float(idx[gk.IDX_OUTSIDE]), 0.0,
                               "particles left the domain (through a bin wall or beyond guards.domain_margin of the grid): "
-                              "lower grain.dt_safety or physics.timestep, or enlarge the bin / guards.domain_margin",
+                              "lower grain.dt_safety or physics.timestep, or enlarge the bin (grain.size) or guards.domain_margin",
                               "particles outside"))
         f = self.effect.contact.take_flags(max(self.world, 0))
         ratio = float(acc[gk.ACC_MAX_OVERLAP])
