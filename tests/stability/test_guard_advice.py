@@ -159,7 +159,8 @@ def test_domain_advice_clears_it(tmp_path):
 
     def scene(size):
         return {"name": "domain", "duration": 0.01, "pose": {"position": [0.0, 0.0, 3.0]}, "physics": {"timestep": 4e-4},
-                "effects": {"grain": "dem"}, "grain": dict(bin="box", size=size, particles=str(tmp_path / "p.npz"), shear_modulus_scale=0.01)}
+                "effects": {"grain": "dem"},
+                "grain": dict(bin="box", size=size, particles=str(tmp_path / "p.npz"), shear_modulus_scale=0.01)}
 
     with pytest.raises(GuardError) as exc:
         run(scene([0.45, 0.45]), tmp_path / "a")
