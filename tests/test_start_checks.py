@@ -121,3 +121,34 @@ def test_pitch_90_inside_the_floor_is_refused_and_the_advice_works():
         sim.step()
         top = max(top, float(sim.data.qvel[sim.free_dof + 2]))
     assert top < 0.5
+
+
+def test_shipped_scenes_and_experiment_groups_pass_the_servo_check():
+    """No shipped scene or experiment group is refused (DEM groups checked on their machine and
+    step without the bed, which the servo check does not read)."""
+    import dataclasses
+
+    from graindrill.experiments.groups import EXPERIMENTS, PRESETS, build_scene, groups_of
+    from graindrill.machine.start_checks import check_servos
+    from graindrill.scene import Effects
+
+    def rigid(scene):
+        return dataclasses.replace(scene, effects=Effects(), grain={}, sensors={}, pose=dataclasses.replace(scene.pose, depth=None))
+
+    scenes = [load_scene(p) for p in sorted(scenes_dir().glob("*.toml"))]
+    scenes += [build_scene(g, p) for p in PRESETS for e in EXPERIMENTS for g in groups_of(e)]
+    for sc in scenes:
+        if sc.effects.grain != "rft":
+            sc = rigid(sc)
+        sim = Simulation.__new__(Simulation)  # the check needs the model and the schedules, not the effects
+        import mujoco
+
+        from graindrill.machine.mjcf import build_model
+        from graindrill.machine.params import ROTOR_NAMES
+
+        sim.scene, sim.model = sc, build_model(sc.machine, timestep=sc.physics.timestep)
+        sim.data = mujoco.MjData(sim.model)
+        sim.schedules = [sc.rotors.schedule(r) for r in ROTOR_NAMES]
+        sim.actuator_ids = [mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{r}_motor") for r in ROTOR_NAMES]
+        sim.rotor_dof = [sim.model.jnt_dofadr[mujoco.mj_name2id(sim.model, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge")] for r in ROTOR_NAMES]
+        check_servos(sim)

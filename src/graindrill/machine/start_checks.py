@@ -16,6 +16,11 @@ with a 1000 N m limit on the rigid floor: s = 122 rad/s against a 31 rad/s targe
 Euler (actuator damping explicit) the linear servo itself needs ``kv h / I <= 2`` and under
 RK4 ``<= 2.78``.
 
+Not checked with the ``rft`` grain: its step puts the grain's resistance into MuJoCo's implicit
+damping, so a saturated step is damped as well (measured: experiment group g1 at 2 ms with
+kv = 2000 and a 1000 N m limit reaches 180 rpm in two steps, no chatter; the RFT groups at the
+default kv = 20 would fail the rigid bound above, and do not chatter).
+
 Floor. With a rigid floor, MuJoCo's own collision at the initial pose must find no machine
 geom deeper than ``FLOOR_TOLERANCE`` in the plane (a shell started inside it is thrown out).
 """
@@ -77,6 +82,8 @@ def _keys(sim: Simulation, rotor: str) -> tuple[str, str]:
 def check_servos(sim: Simulation) -> None:
     """Refuse servo settings that make a rotor chatter backwards (see the module doc)."""
     if getattr(sim.scene.machine, "drive", "servo") != "servo":  # a prescribed drive does not use the servo
+        return
+    if sim.scene.effects.grain == "rft":  # the grain's resistance is in the implicit step: a saturated step is damped too
         return
     m, h = sim.model, sim.model.opt.timestep
     integ = mujoco.mjtIntegrator(m.opt.integrator)
