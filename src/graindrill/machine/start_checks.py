@@ -10,7 +10,9 @@ tau_max / kv``. If ``s > 2 tau_max / kv`` (that is ``kv > 2 I / h``) a saturated
 over the whole band and land saturated on the other side: the speed then alternates between
 two values ``s`` apart, the torque between ``+tau_max`` and ``-tau_max``, a period-2 cycle
 that only load or damping moves. The lower of the two speeds is below zero (the rotor turns
-backwards) when ``s > w_peak + tau_max / kv``. That case is refused, with the bounds on
+backwards) when ``s > w_peak + tau_max / kv``. That case is refused when the schedule can
+saturate the servo at all (a jump of its target larger than the band ``tau_max / kv``; a
+rotor asked for 1 rpm from rest never saturates), with the bounds on
 ``kv``, the torque limit and the step computed from the model. (Measured: kv = 2000 N m s/rad
 with a 1000 N m limit on the rigid floor: s = 122 rad/s against a 31 rad/s target.) Under
 Euler (actuator damping explicit) the linear servo itself needs ``kv h / I <= 2`` and under
@@ -37,6 +39,7 @@ from graindrill.errors import InputError
 from graindrill.machine.params import ROTOR_NAMES, RPM
 
 if TYPE_CHECKING:
+    from graindrill.schedule import Schedule
     from graindrill.simulation import Simulation
 
 #: deepest start in the floor plane accepted, m (MuJoCo's resting contacts are ~1e-5 m deep)
@@ -57,6 +60,18 @@ def effective_inertia(m: mujoco.MjModel, d: mujoco.MjData, dofs: np.ndarray) -> 
     return 1.0 / np.diag(inv)[dofs]
 
 
+def largest_jump(schedule: Schedule, h: float) -> float:
+    """Largest change of a schedule's target within one step ``h`` (rpm), starting from rest."""
+    if schedule.kind == "constant":
+        return abs(schedule.rpm)
+    vals = [0.0, *schedule.values]
+    if schedule.kind == "steps":
+        return max(abs(b - a) for a, b in zip(vals, vals[1:]))
+    times = list(schedule.times)
+    slopes = [abs(b - a) / (tb - ta) * h for a, b, ta, tb in zip(vals[1:], vals[2:], times, times[1:])]
+    return max([abs(vals[1]), *slopes])  # a ramp jumps only at its first knot, from 0
+
+
 def servo_limits(sim: Simulation) -> list[dict]:
     """Per rotor: kv, tau_max, effective inertia, the saturated step s and the bounds (SI units)."""
     m, h = sim.model, sim.model.opt.timestep
@@ -69,6 +84,7 @@ def servo_limits(sim: Simulation) -> list[dict]:
         peak = abs(sim.schedules[k].peak_rpm()) * RPM
         i = float(inertia[k])
         rows.append({"rotor": rotor, "kv": kv, "tau_max": tau, "inertia": i, "peak": peak, "step": h * tau / i,
+                     "jump": largest_jump(sim.schedules[k], h) * RPM,
                      "kv_chatter": 2.0 * i / h, "band": tau / kv if kv > 0 else math.inf})
     return rows
 
@@ -99,7 +115,7 @@ def check_servos(sim: Simulation) -> None:
             continue
         if r["peak"] == 0.0 or not math.isfinite(r["step"]):
             continue  # an idle rotor, or an unlimited (always implicit) servo
-        if r["kv"] > r["kv_chatter"] and r["step"] > r["peak"] + r["band"]:
+        if r["kv"] > r["kv_chatter"] and r["jump"] > r["band"] and r["step"] > r["peak"] + r["band"]:
             tau_ok = r["peak"] / (h / r["inertia"] - 1.0 / r["kv"])
             raise InputError(
                 kv_key, value,
