@@ -86,7 +86,8 @@ def main(argv: list[str] | None = None) -> int:
              + ("full cases on CUDA." if args.device == "cuda" else "full (`-m gpu`) cases not run: they need `--device cuda`."),
              f"Command: `python scripts/stability_report.py --device {args.device}` (pytest `-m \"{marks}\"`), "
              f"{wall:.0f} s wall; pytest: {tail[-1].strip('= ') if tail else 'no summary (see its output)'}.", "",
-             "Cases of issue 7 (see `tests/stability/`; each test's docstring states the set-up and why the bound).",
+             "Cases of issue 7 and the hard cases of issue 23 (see `tests/stability/`; each test's docstring states the set-up "
+             "and why the bound).",
              "Cheap versions: coarse soft grain (30-40 mm, G/100-G/3.3) around the short machine, on the CPU; "
              "`(full)`: finer, stiffer grain, the spec machine, longer runs, on the GPU.", "",
              "| case | bound | measured | pass |", "| --- | --- | --- | --- |"]
