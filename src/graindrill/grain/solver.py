@@ -26,16 +26,7 @@ from graindrill.errors import InputError, SimulationError
 from graindrill.fields import param, validate
 from graindrill.grain import contact
 from graindrill.grain.materials import PAIR_WIDTH, MaterialTable
-from graindrill.grain.neighbors import (
-    FLAG_MAX_NEEDED,
-    FLAG_OVERFLOW,
-    Grid,
-    NeighborList,
-    cell_size,
-    export_history,
-    import_history,
-    overflow_fix,
-)
+from graindrill.grain.neighbors import FLAG_MAX_NEEDED, FLAG_OVERFLOW, Grid, NeighborList, cell_size, export_history, import_history
 from graindrill.grain.neighbors import kernels as nbr_kernels
 from graindrill.grain.state import GrainState, scalar_type
 from graindrill.grain.timestep import DEFAULT_SAFETY, check_dt, default_dt, max_dt, min_rayleigh_time
@@ -468,6 +459,8 @@ class DemSolver:
         """Raise SimulationError on neighbour overflow (or non-finite positions in ``state``)."""
         f = self.nl.flags.numpy()
         if f[FLAG_OVERFLOW] > 0 and self.raise_on_overflow:  # else the run-time guards report it
+            from graindrill.grain.neighbors import overflow_fix
+
             raise SimulationError(
                 f"grain neighbour list overflow: {int(f[FLAG_OVERFLOW])} pairs did not fit (a particle needed "
                 f"{int(f[FLAG_MAX_NEEDED])} slots, capacity grain.max_neighbors = {self.nl.capacity}); "
