@@ -459,10 +459,12 @@ class DemSolver:
         """Raise SimulationError on neighbour overflow (or non-finite positions in ``state``)."""
         f = self.nl.flags.numpy()
         if f[FLAG_OVERFLOW] > 0 and self.raise_on_overflow:  # else the run-time guards report it
+            from graindrill.grain.neighbors import overflow_fix
+
             raise SimulationError(
                 f"grain neighbour list overflow: {int(f[FLAG_OVERFLOW])} pairs did not fit (a particle needed "
                 f"{int(f[FLAG_MAX_NEEDED])} slots, capacity grain.max_neighbors = {self.nl.capacity}); "
-                "raise grain.max_neighbors (<= 32) or lower grain.skin"
+                + overflow_fix(int(f[FLAG_MAX_NEEDED]))
             )
         if state is not None and not np.all(np.isfinite(state.x.numpy())):
             raise SimulationError("grain state has non-finite positions: lower grain.dt or check the contact parameters")
