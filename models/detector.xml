@@ -22,6 +22,7 @@
     <light name="sun" pos="0 0 3" dir="0 0 -1" directional="true"/>
     <body name="shell" pos="0 0 0">
       <freejoint name="shell_free"/>
+      <camera name="track" mode="trackcom" pos="0 -1.1 0.25" xyaxes="1 0 0 0 0.25 1.1" fovy="45"/>
       <geom name="shell_tube" class="visual" mesh="shell_tube" density="7850" rgba="0.72 0.74 0.78 0.6"/>
       <geom name="shell_collision" class="collision" type="cylinder" fromto="-0.35 0 0 0.35 0 0" size="0.062"/>
       <body name="screw1" pos="0 0.08273149 0.08273149">

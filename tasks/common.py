@@ -31,7 +31,7 @@ from dm_control.rl import control
 from dm_control.suite import base
 from dm_env import specs
 
-from graindrill.errors import InputError
+from graindrill.errors import InputError, SimulationError
 from graindrill.kinematics import heading_pitch
 from graindrill.machine.params import ROTOR_NAMES, RPM
 from graindrill.scene import Scene, scene_from_dict
@@ -109,6 +109,10 @@ class Physics(dm_mujoco.Physics):
         self.sim = sim
         self.fresh = True  # the simulation has not stepped since it was built
         self.settle_time = float(settle_time)
+        self.episode = 0  # episodes started (reset) so far, less one: the recording's ``episode`` timeline
+        #: why the state became invalid this episode (a PhysicsError's or guard's message), else None;
+        #: the episode then ends (discount 0) at the last valid state (see :meth:`step`)
+        self.failure: str | None = None
         super().__init__(wrapper.MjData(sim.data))
 
     @classmethod
@@ -124,10 +128,17 @@ class Physics(dm_mujoco.Physics):
         cache), and this physics wraps its new ``MjData``. The task then calls :meth:`settle`."""
         if not self.fresh:
             scene = self.sim.scene
+            rec = self.sim.effect("recording")
+            stream = rec.detach() if rec is not None else None  # one recording holds every episode
             self.sim.close()
             self.sim = TaskSimulation(scene)
+            self.episode += 1
+            rec = self.sim.effect("recording")
+            if rec is not None and stream is not None:
+                rec.adopt(stream, self.sim, self.episode)
             self._reload_from_data(wrapper.MjData(self.sim.data))
         self.fresh = False
+        self.failure = None
         with self.model.disable("actuation"):
             self.forward()
 
@@ -147,13 +158,30 @@ class Physics(dm_mujoco.Physics):
         self.data.ctrl[self.sim.actuator_ids] = self.sim.command
 
     def step(self, nstep: int = 1) -> None:
-        """``nstep`` MuJoCo steps, each with the grain wrench refreshed (``Simulation.step``)."""
-        with self.check_invalid_state():
-            for _ in range(nstep):
-                self.sim.step()
-            self.sim.backend.sync_kinematics()
-        if not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
-            raise control.PhysicsError(f"non-finite machine state at t = {self.sim.time:.4g} s")
+        """``nstep`` MuJoCo steps, each with the grain wrench refreshed (``Simulation.step``).
+
+        If the state becomes invalid (MuJoCo's bad-acceleration warning, a non-finite state,
+        a run-time guard), the machine's state goes back to the start of this call, the
+        reason goes to :attr:`failure` and the episode ends (the task's ``get_termination``
+        returns 0): the agent sees the last valid state, not an exception. Later calls do
+        nothing until :meth:`reset`."""
+        if self.failure is not None:
+            return
+        d = self.data.ptr
+        saved = (d.qpos.copy(), d.qvel.copy(), d.act.copy(), d.qacc_warmstart.copy(), self.sim.time, self.sim.steps)
+        try:
+            with self.check_invalid_state():
+                for _ in range(nstep):
+                    self.sim.step()
+                self.sim.backend.sync_kinematics()
+            if not (np.all(np.isfinite(self.data.qpos)) and np.all(np.isfinite(self.data.qvel))):
+                raise control.PhysicsError(f"non-finite machine state at t = {self.sim.time:.4g} s")
+        except (control.PhysicsError, SimulationError) as e:
+            self.failure = f"{type(e).__name__}: {e}"
+            d.qpos[:], d.qvel[:], d.act[:], d.qacc_warmstart[:] = saved[:4]
+            self.sim.time, self.sim.steps = saved[4], saved[5]
+            mujoco.mj_forward(self.model.ptr, d)
+            return
         rec = self.sim.effect("recording")
         if rec is not None:
             rec.add_columns(self.sim, self.row())
@@ -314,6 +342,10 @@ class GrainDrillTask(base.Task):
 
     def start_episode(self, physics: Physics) -> None:
         """Draw the episode's goal (subclasses), after the machine has settled."""
+
+    def get_termination(self, physics: Physics) -> float | None:
+        """0 (the episode ends) once the state became invalid (``physics.failure``), else None."""
+        return 0.0 if physics.failure is not None else None
 
     def common_observations(self, physics: Physics) -> collections.OrderedDict:
         obs = collections.OrderedDict()

@@ -6,7 +6,9 @@ scene's ``[recording]`` table (:class:`graindrill.scene.Recording`). The file
 as the run goes and flushed every few rows, so an interrupted run leaves a readable file.
 
 One frame per timeseries row (the Runner's output interval), on two timelines: ``step``
-(sequence, MuJoCo steps) and ``sim_time`` (duration, simulated s). World frame, z up, m.
+(sequence, MuJoCo steps) and ``sim_time`` (duration, simulated s), plus ``episode``
+(sequence: 0 for ``graindrill run``; a task recording holds every episode, each one's
+``step`` and ``sim_time`` starting again at 0). World frame, z up, m.
 Entities:
 
 - ``world``: ``ViewCoordinates.RIGHT_HAND_Z_UP`` (static);
@@ -129,6 +131,25 @@ class RecordingEffect(Effect):
         self._subset: np.ndarray | None = None
         self._order = np.zeros(0, dtype=np.int64)
         self._last_flush = 0.0
+        self.episode = 0
+
+    # ---- episodes (tasks): one stream, one file, every episode ----
+    def detach(self) -> dict[str, Any]:
+        """Hand the open stream over (the task's next episode builds a new simulation);
+        this effect no longer writes or closes it. See :meth:`adopt`."""
+        state = {"rec": self.rec, "path": self.path, "frames": self.frames, "last_flush": self._last_flush}
+        if self.rec is not None:
+            self.rec.flush()
+        self.rec = None
+        return state
+
+    def adopt(self, state: dict[str, Any], sim: Simulation, episode: int) -> None:
+        """Go on writing the stream of an earlier episode's effect (:meth:`detach`) as
+        episode ``episode``; the static entities are already in the file."""
+        self.rec, self.path, self.frames, self._last_flush = state["rec"], state["path"], state["frames"], state["last_flush"]
+        self.episode = int(episode)
+        if self.rec is not None:
+            self._setup_grain(sim)
 
     # ---- set-up (first row: the Runner has set sim.out_dir and built every effect) ----
     def _open(self, sim: Simulation) -> None:
@@ -156,6 +177,14 @@ class RecordingEffect(Effect):
             mesh = rr.Mesh3D(vertex_positions=np.asarray(v, np.float32), triangle_indices=np.asarray(f, np.uint32),
                              albedo_factor=BODY_COLORS.get(body, SCREW_COLOR))
             rec.log(f"world/machine/{body}", mesh, static=True)
+        self._setup_grain(sim)
+        self._last_flush = time.perf_counter()
+
+    def _setup_grain(self, sim: Simulation) -> None:
+        """Per-simulation grain bookkeeping: the particle subset, id order, radii."""
+        rec = self.rec
+        assert rec is not None
+        g = self._grain = next((e for e in sim.effects if e.name == "grain.dem"), None)
         if g is not None:
             n = g.n
             if self.cfg.slab is None and n > self.cfg.max_points:
@@ -167,7 +196,6 @@ class RecordingEffect(Effect):
                 if self._subset is not None:
                     r = r[self._subset]
                 rec.log("world/grain", rr.Points3D.from_fields(radii=r.astype(np.float32)), static=True)
-        self._last_flush = time.perf_counter()
 
     def _pid_order(self, a: np.ndarray) -> np.ndarray:
         """``a`` (per particle, array order) reordered by permanent particle id."""
@@ -180,6 +208,7 @@ class RecordingEffect(Effect):
             self._open(sim)
         rec = self.rec
         assert rec is not None
+        rec.set_time("episode", sequence=self.episode)
         rec.set_time("step", sequence=sim.steps)
         rec.set_time("sim_time", duration=float(row["t"]))
         m, k = sim.model, self._kin

@@ -119,6 +119,8 @@ def build_mjcf(
         out.append(f'    <geom name="floor" type="plane" size="5 5 0.1" pos="0 0 {_num(fz)}" rgba="0.8 0.75 0.6 1"/>')
     out.append(f'    <body name="shell" pos="{_vec(pos)}">')
     out.append('      <freejoint name="shell_free"/>')
+    # "track": a side view from -y, 1.1 m off, that follows the machine's centre of mass with a fixed world orientation
+    out.append('      <camera name="track" mode="trackcom" pos="0 -1.1 0.25" xyaxes="1 0 0 0 0.25 1.1" fovy="45"/>')
 
     def mesh_geoms(body: geometry.BodySolid, indent: str) -> None:
         for part in body.parts:

@@ -20,6 +20,19 @@ so ``(A' - h J) dv = A dv1 + h (servo forces at v_{n+1} - MuJoCo's)``, with ``A'
 MuJoCo's servo derivatives plus those of the servos found in range. ``qvel`` gets ``dv - dv1``
 added and ``qpos`` is advanced by ``h (dv - dv1)`` (``mj_integratePos``). Everything else
 (inertia, gravity, constraints, other actuators) stays as MuJoCo computed it.
+
+A guard on that Jacobian (:meth:`FullImplicitStep.conditioning`): RFT's stress turns with the
+velocity's direction, so ``J`` is far from symmetric (the blades' lift) and ``A - h J`` can come
+close to singular; the step then multiplies the RFT impulse by the inverse of its smallest
+singular value ``sigma`` (in ``A``'s metric). Under bang-bang speed targets at the motors'
+limits (issue 22) ``sigma`` fell to 5e-4 and one step threw a light screw to 4000 rad/s
+(mjWARN_BADQACC). Where the corrected step's velocity change is :data:`AMPLIFICATION` times
+MuJoCo's and ``sigma`` is below :data:`MIN_CONDITIONING`, the step is redone taking only the
+share ``alpha`` of ``J`` implicitly (the largest found by bisection that keeps ``sigma`` at the
+bound; the rest stays explicit, in ``F(v_n)``, which is bounded and taken afresh at each
+step's start): consistent to O(h) as before, the amplification at most 1 / bound. The
+reference drilling run never comes below 0.257 (J unchanged: tests/test_rft_implicit.py);
+:attr:`FullImplicitStep.relaxed_steps` counts the steps relaxed.
 """
 
 from __future__ import annotations
@@ -56,6 +69,15 @@ def servo_actuators(m: mujoco.MjModel) -> np.ndarray:
     return np.array(out, dtype=int)
 
 
+#: the smallest singular value of ``A^-1/2 (A - h J) A^-T/2`` the step accepts (see the module
+#: docstring): below it only a share of ``J`` is implicit. The reference drilling run's minimum is 0.257.
+MIN_CONDITIONING = 0.2
+#: a step is checked against :data:`MIN_CONDITIONING` only where the correction made its
+#: velocity change this many times MuJoCo's (kinetic-energy norm); the reference drilling
+#: run's largest ratio is 1.5, bang-bang targets reach 113
+AMPLIFICATION = 1.5
+
+
 class FullImplicitStep:
     """Per step: :meth:`begin` before ``mj_step`` (the Jacobian from the kernel's body blocks
     and the velocity at the step's start), :meth:`finish` after it (the correction). With ``d``
@@ -86,6 +108,11 @@ class FullImplicitStep:
                                       float(m.actuator_gainprm[i, 0]), float(m.actuator_biasprm[i, 0]),
                                       float(m.actuator_biasprm[i, 1]), crange, -float(m.dof_damping[j]) + 0.5 * g * slope))
         self.servo_force = np.zeros(len(self.servo))
+        self.alpha = 1.0  # share of J the last step took implicitly (1 unless relaxed)
+        self.relaxed_steps = 0  # steps that took only a share of J implicitly (MIN_CONDITIONING)
+        self._A = np.zeros((nv, nv))
+        self._qvel1 = np.zeros(nv)
+        self._force1 = np.zeros(m.nu)
         self.blocks = np.zeros((m.nbody, 4, 3, 3), np.float32)
         self.delta = np.zeros(nv)
         self.bodies32 = self.bodies.astype(np.int32)
@@ -107,6 +134,36 @@ class FullImplicitStep:
         np.copyto(self.blocks, blocks)
         np.copyto(self.qvel0, d.qvel)
 
+    def conditioning(self, d: mujoco.MjData, alpha: float = 1.0) -> float:
+        """Smallest singular value of ``A^-1/2 (A - alpha h J) A^-T/2`` (``A = M - h sym(qDeriv)``
+        of the step MuJoCo just took in ``d``; :attr:`J` of the current blocks): 1 without RFT,
+        near 0 where the implicit step is nearly singular (it amplifies the RFT impulse by up
+        to its inverse)."""
+        m, h = self.m, float(self.m.opt.timestep)
+        A = self._A
+        mujoco.mj_fullM(m, d, A)
+        D = np.zeros((m.nv, m.nv))
+        D[self.d_rows, self.d_cols] = d.qDeriv
+        A -= 0.5 * h * (D + D.T)
+        try:
+            Li = np.linalg.inv(np.linalg.cholesky(A))
+        except np.linalg.LinAlgError:
+            return 0.0
+        G = Li @ (h * self.J) @ Li.T
+        return float(np.linalg.svd(np.eye(m.nv) - alpha * G, compute_uv=False)[-1])
+
+    def _relax(self, d: mujoco.MjData, iterations: int = 8) -> float:
+        """The largest share ``alpha`` in [0, 1) of ``J`` (bisection, ``iterations`` halvings) at
+        which :meth:`conditioning` is still at least :data:`MIN_CONDITIONING` (it is 1 at 0)."""
+        lo, hi = 0.0, 1.0
+        for _ in range(iterations):
+            mid = 0.5 * (lo + hi)
+            if self.conditioning(d, mid) >= MIN_CONDITIONING:
+                lo = mid
+            else:
+                hi = mid
+        return lo
+
     @property
     def J(self) -> np.ndarray:
         """The RFT force's Jacobian (nv, nv; N s/m, N s, N m s by dof) of the last :meth:`begin`:
@@ -122,9 +179,25 @@ class FullImplicitStep:
         if self._kernel_data is not d or self._h != self.m.opt.timestep:
             self._bind(d)
         mujoco.mj_fullM(self.m, d, self.M)
+        np.copyto(self._qvel1, d.qvel)  # MuJoCo's step, and its servo forces (the kernel overwrites both)
+        np.copyto(self._force1, d.actuator_force)
         self._launch.launch()
+        self.alpha = 1.0
+        if self._amplified(d) and self.conditioning(d) < MIN_CONDITIONING:  # nearly singular: relax (module docstring)
+            self.alpha = self._relax(d)
+            self.blocks[self.bodies] *= np.float32(self.alpha)
+            np.copyto(d.qvel, self._qvel1)
+            np.copyto(d.actuator_force, self._force1)
+            self._launch.launch()
+            self.relaxed_steps += 1
         mujoco.mj_integratePos(self.m, d.qpos, self.delta, self.m.opt.timestep)
         return self.delta
+
+    def _amplified(self, d: mujoco.MjData) -> bool:
+        """Whether the corrected velocity change exceeds MuJoCo's :data:`AMPLIFICATION` times
+        (kinetic-energy norm): the cheap test before :meth:`conditioning`."""
+        dv, dv1 = d.qvel - self.qvel0, self._qvel1 - self.qvel0
+        return float(dv @ self.M @ dv) > AMPLIFICATION ** 2 * float(dv1 @ self.M @ dv1)
 
     def _bind(self, d: mujoco.MjData) -> None:
         """Record the correction kernel's launch over ``d``'s arrays (read and written in place)."""
