@@ -2,7 +2,7 @@
 
     python scripts/task_steer.py [--policy scripted|random] [--grain dem|rft] [--rrd FILE] [--test] ...
 
-Options as ``scripts/task_rollout.py`` (this is it with the domain fixed and the scripted
+Options as ``graindrill task`` (``tasks/rollout.py``) (this is it with the domain fixed and the scripted
 policy by default); ``--rrd FILE`` writes a Rerun recording of the episode.
 """
 
@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import sys
 
-from task_rollout import main
+from graindrill.tasks.rollout import main
 
 if __name__ == "__main__":
     sys.exit(main("steer", default_policy="scripted"))

@@ -30,6 +30,20 @@ def test_wheel_contains_data(wheel):
     assert "graindrill/_data/scenes/reference.toml" in names
     assert any(n.startswith("graindrill/_data/tasks/") for n in names)
     assert "graindrill/cli.py" in names
+    assert "graindrill/__main__.py" in names and "graindrill/gym/env.py" in names
+    assert "graindrill/_data/tasks/rollout.py" in names and "graindrill/_data/scripts/bench_rft.py" in names
+
+
+def test_wheel_metadata_and_license(wheel):
+    """Authors, classifiers, the gym / rl extras and the Apache-2.0 text ship in the wheel."""
+    z = zipfile.ZipFile(wheel)
+    (meta,) = [n for n in z.namelist() if n.endswith(".dist-info/METADATA")]
+    text = z.read(meta).decode()
+    assert "Author: graindrill maintainers" in text or "Author-email" in text or "graindrill maintainers" in text
+    assert "Classifier: License :: OSI Approved :: Apache Software License" in text
+    assert "Provides-Extra: gym" in text and "Provides-Extra: rl" in text
+    lic = [n for n in z.namelist() if n.endswith("LICENSE")]
+    assert lic and "Apache License" in z.read(lic[0]).decode() and "END OF TERMS AND CONDITIONS" in z.read(lic[0]).decode()
 
 
 def test_installed_wheel_finds_its_data(wheel, tmp_path):

@@ -1,4 +1,5 @@
-"""Command line: ``graindrill run | bed | view | scene-reference | experiment``.
+"""Command line: ``graindrill run | bed | view | scene-reference | experiment | task``
+(also ``python -m graindrill``; ``graindrill --version``).
 
 Bad input prints one line naming the field, its value and what is allowed, and exits
 with status 2 (no traceback). A run stopped by a guard exits with status 3; an
@@ -90,21 +91,31 @@ def _scene_reference(args: argparse.Namespace) -> int:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from graindrill import __version__
+
     p = argparse.ArgumentParser(prog="graindrill", description="Simulator of the drill-in granary grain condition detector")
+    p.add_argument("--version", action="version", version=f"graindrill {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
-    run = sub.add_parser("run", help="run a scene headless, writing timeseries.csv and summary.json")
+    run = sub.add_parser("run", help="run a scene headless, writing timeseries.csv and summary.json",
+                         description="run a scene headless, writing timeseries.csv and summary.json")
     run.add_argument("scene", nargs="?", default=None, help="scene file or name in scenes/ (default: scenes/default.toml)")
-    run.add_argument("--out", default=None, help="output directory (default: out/<scene name>)")
-    run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scene key, e.g. rotors.screws.rpm=240")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
-    run.add_argument("--rrd", default=None, metavar="FILE", help="also write a Rerun recording to FILE (turns effects.recording on)")
+    run.add_argument("--out", default=None, metavar="DIR", help="output directory (default: the scene's output.dir, else out/<scene name>)")
+    run.add_argument("--set", action="append", metavar="KEY=VALUE",
+                     help="override a scene key, in the scene's units (graindrill scene-reference), e.g. rotors.screws.rpm=240; "
+                          "repeatable (default: none)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
+    run.add_argument("--rrd", default=None, metavar="FILE",
+                     help="also write a Rerun recording to FILE (turns effects.recording on; default: no recording)")
     run.set_defaults(func=_run)
-    view = sub.add_parser("view", help="open a Rerun recording (.rrd) in the viewer, or say how to")
+    view = sub.add_parser("view", help="open a Rerun recording (.rrd) in the viewer, or say how to",
+                          description="open a Rerun recording (.rrd) in the viewer, or say how to")
     view.add_argument("file", help="the .rrd file")
-    view.add_argument("--print", dest="print_only", action="store_true", help="only print how to open it")
+    view.add_argument("--print", dest="print_only", action="store_true", help="only print how to open it (default: open a viewer)")
     view.set_defaults(func=_view)
     sub.add_parser("bed", help="pour and settle a grain bed into the cache (see graindrill bed --help)", add_help=False)
     sub.add_parser("experiment", help="the study's experiments: single-factor, steering, report (see graindrill experiment --help)",
+                   add_help=False)
+    sub.add_parser("task", help="roll out a policy on a dm-control task: drill, steer, survey (see graindrill task --help)",
                    add_help=False)
     ref = sub.add_parser("scene-reference", help="print the scene file reference as a Markdown table")
     ref.set_defaults(func=_scene_reference)
@@ -128,6 +139,10 @@ def main(argv: list[str] | None = None) -> int:
             from graindrill.experiments.cli import experiment_command
 
             return experiment_command(argv[1:])
+        if argv[:1] == ["task"]:
+            from graindrill.tasks.rollout import main as task_main
+
+            return task_main(argv=argv[1:], prog="graindrill task")
         args = build_parser().parse_args(argv)
         return args.func(args)
     except InputError as exc:

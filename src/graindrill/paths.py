@@ -1,4 +1,4 @@
-"""Where the shipped data lives: ``models/``, ``scenes/`` and ``tasks/``.
+"""Where the shipped data lives: ``models/``, ``scenes/``, ``tasks/`` and ``scripts/``.
 
 In a wheel they are under ``graindrill/_data``; in a source checkout (editable install or
 ``PYTHONPATH=src``) they are at the repository root. Both are found without configuration.
@@ -29,6 +29,12 @@ def scenes_dir() -> Path:
 
 def tasks_dir() -> Path:
     return data_dir("tasks")
+
+
+def scripts_dir() -> Path:
+    """The benchmark, report and example scripts (find them with
+    ``python -c "import graindrill.paths as p; print(p.scripts_dir())"``)."""
+    return data_dir("scripts")
 
 
 def cache_dir() -> Path:

@@ -24,21 +24,23 @@ def build_parser() -> argparse.ArgumentParser:
                       ("steering", "the two speed-ratio groups of paper Table 6 (240/60 and 240/120 rpm)")):
         r = sub.add_parser(name, help=doc, description=doc)
         r.add_argument("--grain", default="rft", metavar="PRESET",
-                       help="resolution preset: " + "; ".join(f"{k}: {v.doc}" for k, v in PRESETS.items()))
+                       help="resolution preset (default: rft): " + "; ".join(f"{k}: {v.doc}" for k, v in PRESETS.items()))
         r.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                       help="override a scene key the groups do not define, as in graindrill run")
-        r.add_argument("--group", action="append", default=[], metavar="NAME", help="run only these groups (e.g. g3)")
+                       help="override a scene key the groups do not define, in the scene's units, as in graindrill run; "
+                            "repeatable (default: none)")
+        r.add_argument("--group", action="append", default=[], metavar="NAME", help="run only these groups (e.g. g3; default: all)")
         r.add_argument("--out", default=None, help="output root (default: out/experiments/<preset>)")
-        r.add_argument("--rrd", action="store_true", help="each group writes a Rerun recording, <group dir>/run.rrd")
-        r.add_argument("--reuse", action="store_true", help="keep a group's complete earlier run of the same resolved scene")
+        r.add_argument("--rrd", action="store_true", help="each group writes a Rerun recording, <group dir>/run.rrd (default: off)")
+        r.add_argument("--reuse", action="store_true",
+                       help="keep a group's complete earlier run of the same resolved scene (default: rerun)")
         r.add_argument("--batch", action="store_true",
                        help="run the groups that share a dem bed as parallel worlds of one grain engine (same outputs; "
-                            "docs/experiments.md, Batching)")
-        r.add_argument("--quiet", action="store_true", help="no progress output")
+                            "docs/experiments.md, Batching; default: one group after another)")
+        r.add_argument("--quiet", action="store_true", help="no progress output (default: progress shown)")
     rep = sub.add_parser("report", help="merge results.json files into docs/experiments_data.json and write docs/experiments.md")
     rep.add_argument("results", nargs="*", help="results.json files or directories holding them (none: only re-render)")
     rep.add_argument("--docs", default="docs", help="directory of experiments.md, its data and figures (default: docs)")
-    rep.add_argument("--no-figures", action="store_true", help="write only the Markdown")
+    rep.add_argument("--no-figures", action="store_true", help="write only the Markdown (default: also the figures)")
     return p
 
 

@@ -343,25 +343,34 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(status)
 
 
+def bed_parser(argv: list[str] = ()) -> argparse.ArgumentParser:
+    """The options of ``graindrill bed`` (``argv``: for its error messages)."""
+    ap = _Parser(prog="graindrill bed", description="pour and settle a grain bed, cached by its parameters",
+                 formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    ap.argv = list(argv)
+    ap.add_argument("--bin", default="box", help="bin shape: box or cylinder (floor at z = 0, centred on the z axis)")
+    ap.add_argument("--size", default="0.1", metavar="W[,D]", help="box floor sides W,D or cylinder diameter W, m")
+    ap.add_argument("--diameter", type=float, default=0.006, metavar="M", help="mean particle diameter, m")
+    ap.add_argument("--spread", type=float, default=0.1, help="diameters uniform in d (1 +- spread), in [0, 0.5)")
+    ap.add_argument("--height", type=float, default=None, metavar="M",
+                    help="fill height, m (sets the count at 0.6 packing; None: 0.05 m unless --count)")
+    ap.add_argument("--count", type=int, default=None, metavar="N", help="particle count (overrides --height)")
+    ap.add_argument("--seed", type=int, default=0, help="random seed of the pour")
+    ap.add_argument("--shear-modulus", type=float, default=None, metavar="PA", help="grain shear modulus, Pa (None: the spec's 3.04e8)")
+    ap.add_argument("--ke-threshold", type=float, default=1e-10, metavar="J",
+                    help="settled when the mean kinetic energy per particle is below this, J")
+    ap.add_argument("--max-time", type=float, default=5.0, metavar="S", help="give up settling after this simulated time, s")
+    ap.add_argument("--precision", default="float32", help="solver precision: float32 or float64")
+    ap.add_argument("--device", default="cpu", help="warp device: cpu, cuda or cuda:N")
+    ap.add_argument("--out", default=None, metavar="FILE", help="also write the bed to this .npz file (None: only the cache)")
+    ap.add_argument("--refresh", action="store_true", help="pour again even if cached")
+    return ap
+
+
 def bed_command(argv: list[str]) -> int:
     """``graindrill bed [--bin box|cylinder] [--size W[,D]] [--diameter D] [--spread S] [--height H | --count N]
     [--seed N] [--shear-modulus G] [--ke-threshold J] [--device cpu|cuda] [--precision P] [--out FILE] [--refresh]``."""
-    ap = _Parser(prog="graindrill bed", description="pour and settle a grain bed, cached by its parameters")
-    ap.argv = list(argv)
-    ap.add_argument("--bin", default="box")
-    ap.add_argument("--size", default="0.1", help="box floor W[,D] or cylinder diameter, m")
-    ap.add_argument("--diameter", type=float, default=0.006)
-    ap.add_argument("--spread", type=float, default=0.1)
-    ap.add_argument("--height", type=float, default=None)
-    ap.add_argument("--count", type=int, default=None)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--shear-modulus", type=float, default=None)
-    ap.add_argument("--ke-threshold", type=float, default=1e-10)
-    ap.add_argument("--max-time", type=float, default=5.0)
-    ap.add_argument("--precision", default="float32")
-    ap.add_argument("--device", default="cpu")
-    ap.add_argument("--out", default=None, help="also write the bed to this .npz file")
-    ap.add_argument("--refresh", action="store_true", help="pour again even if cached")
+    ap = bed_parser(argv)
     ns = ap.parse_args(argv)
     try:
         parts = [float(s) for s in ns.size.replace("x", ",").split(",") if s]
