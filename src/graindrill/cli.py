@@ -55,6 +55,8 @@ def _view(args: argparse.Namespace) -> int:
         raise InputError("file", str(path), "an existing .rrd file (graindrill run --rrd FILE writes one)")
     exe = shutil.which("rerun") or str(Path(sys.executable).with_name("rerun"))
     cmd = [exe, str(path)] if Path(exe).is_file() else [sys.executable, "-m", "rerun", str(path)]
+    if args.web:
+        return _serve_web(cmd, args)
     if args.print_only or not _has_display():
         from importlib.metadata import version
 
@@ -65,6 +67,60 @@ def _view(args: argparse.Namespace) -> int:
     subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     print(f"opened {path} in the Rerun viewer ({' '.join(cmd)})")
     return 0
+
+
+def _serve_web(cmd: list[str], args: argparse.Namespace) -> int:
+    """``graindrill view --web FILE``: Rerun's web viewer over HTTP (``--web-port``; Rerun's own
+    ``--serve-web``, its gRPC server on ``--grpc-port``) and the file over HTTP (``--file-port``,
+    CORS open), which the viewer page downloads; in the foreground until Ctrl-C."""
+    import functools
+    import http.server
+    import subprocess
+    import threading
+
+    for name in ("web_port", "grpc_port", "file_port"):
+        port = getattr(args, name)
+        if not 1 <= port <= 65535:
+            raise InputError("--" + name.replace("_", "-"), port, "a TCP port, 1-65535")
+    path = Path(args.file).resolve()
+
+    class _OneFile(http.server.SimpleHTTPRequestHandler):
+        def end_headers(self) -> None:
+            self.send_header("Access-Control-Allow-Origin", "*")
+            super().end_headers()
+
+        def translate_path(self, url: str) -> str:  # serves only the recording, at /<its name>
+            return str(path) if url.split("?")[0].lstrip("/") == path.name else str(path.parent / ".graindrill-none")
+
+        def log_message(self, fmt: str, *a: object) -> None:
+            print(f"graindrill view: {self.address_string()} {fmt % a}", file=sys.stderr, flush=True)
+
+    host = args.bind
+    try:
+        server = http.server.ThreadingHTTPServer((host, args.file_port), functools.partial(_OneFile, directory=str(path.parent)))
+    except OSError as exc:
+        raise InputError("--file-port", args.file_port, f"a free port on {host} ({exc.strerror})") from None
+    threading.Thread(target=server.serve_forever, daemon=True).start()
+    proc = subprocess.Popen([*cmd[:-1], "--serve-web", "--bind", host, "--web-viewer-port", str(args.web_port),
+                             "--port", str(args.grpc_port)], stdout=subprocess.DEVNULL, start_new_session=True)
+    shown = "localhost" if host in ("0.0.0.0", "::") else host
+    url = f"http://{shown}:{args.web_port}/?url=http%3A%2F%2F{shown}%3A{args.file_port}%2F{path.name}"
+    print(f"serving {path} to Rerun's web viewer: open {url}\n(from another machine: ssh -L {args.web_port}:localhost:"
+          f"{args.web_port} -L {args.file_port}:localhost:{args.file_port} HOST, then the same address); Ctrl-C stops", flush=True)
+    try:
+        return proc.wait()
+    finally:  # the rerun launcher runs the viewer server as its child: stop the whole group
+        import os
+        import signal
+
+        for sig in (signal.SIGTERM, signal.SIGKILL):
+            try:
+                os.killpg(proc.pid, sig)
+                proc.wait(timeout=5)
+                break
+            except (ProcessLookupError, subprocess.TimeoutExpired):
+                continue
+        server.shutdown()
 
 
 def _bed(argv: list[str]) -> int:
@@ -111,6 +167,15 @@ def build_parser() -> argparse.ArgumentParser:
                           description="open a Rerun recording (.rrd) in the viewer, or say how to")
     view.add_argument("file", help="the .rrd file")
     view.add_argument("--print", dest="print_only", action="store_true", help="only print how to open it (default: open a viewer)")
+    view.add_argument("--web", action="store_true",
+                      help="serve the recording to Rerun's web viewer over HTTP, for machines without a display (default: off)")
+    view.add_argument("--web-port", type=int, default=9090, metavar="PORT", help="HTTP port of the web viewer (default: 9090)")
+    view.add_argument("--file-port", type=int, default=9091, metavar="PORT",
+                      help="HTTP port the recording is served on, for the web viewer page (default: 9091)")
+    view.add_argument("--grpc-port", type=int, default=9876, metavar="PORT",
+                      help="port of the Rerun gRPC server that --serve-web starts beside the viewer (default: 9876)")
+    view.add_argument("--bind", default="127.0.0.1", metavar="ADDR",
+                      help="address to listen on (default: 127.0.0.1, this machine only; 0.0.0.0: every interface)")
     view.set_defaults(func=_view)
     sub.add_parser("bed", help="pour and settle a grain bed into the cache (see graindrill bed --help)", add_help=False)
     sub.add_parser("experiment", help="the study's experiments: single-factor, steering, report (see graindrill experiment --help)",
