@@ -31,7 +31,7 @@ MuJoCo's and ``sigma`` is below :data:`MIN_CONDITIONING`, the step is redone tak
 share ``alpha`` of ``J`` implicitly (the largest found by bisection that keeps ``sigma`` at the
 bound; the rest stays explicit, in ``F(v_n)``, which is bounded and taken afresh at each
 step's start): consistent to O(h) as before, the amplification at most 1 / bound. The
-reference drilling run never comes below 0.257 (J unchanged: tests/test_rft_implicit.py);
+reference drilling run never comes below 0.257 (J unchanged; tests/test_rft_relax.py);
 :attr:`FullImplicitStep.relaxed_steps` counts the steps relaxed.
 """
 
@@ -73,8 +73,8 @@ def servo_actuators(m: mujoco.MjModel) -> np.ndarray:
 #: docstring): below it only a share of ``J`` is implicit. The reference drilling run's minimum is 0.257.
 MIN_CONDITIONING = 0.2
 #: a step is checked against :data:`MIN_CONDITIONING` only where the correction made its
-#: velocity change this many times MuJoCo's (kinetic-energy norm); the reference drilling
-#: run's largest ratio is 1.5, bang-bang targets reach 113
+#: velocity change this many times MuJoCo's (kinetic-energy norm); in the reference drilling
+#: run 4 of 1500 steps exceed it (largest 1.53, none then below MIN_CONDITIONING), bang-bang targets reach 113
 AMPLIFICATION = 1.5
 
 
