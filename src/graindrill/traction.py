@@ -27,13 +27,16 @@ import json
 import math
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from graindrill.errors import InputError
 from graindrill.machine.params import ROTOR_NAMES, RPM
 from graindrill.outputs import write_json_atomic
+
+if TYPE_CHECKING:
+    import argparse
 
 
 @dataclasses.dataclass(frozen=True)
@@ -174,20 +177,27 @@ def _floats(text: str, flag: str) -> list[float]:
     return vals
 
 
-def traction_command(argv: Sequence[str]) -> int:
-    """``graindrill traction [SCENE] --rpm ... --slip ...``: run the rig, write traction.json (and traction.png)."""
+def build_parser() -> argparse.ArgumentParser:
+    """The parser of ``graindrill traction``."""
     import argparse
 
     p = argparse.ArgumentParser(prog="graindrill traction", description=__doc__.split("\n\n")[0])
     p.add_argument("scene", nargs="?", default=None, help="a dem scene file or name (default: scenes/default.toml)")
     p.add_argument("--rpm", default="180,240,300", help="screw speeds, rpm, comma-separated (default: 180,240,300)")
-    p.add_argument("--slip", default="1.0,0.98,0.96,0.9", help="imposed slips, comma-separated (default: 1.0,0.98,0.96,0.9)")
+    p.add_argument("--slip", default="1.0,0.98,0.96,0.9",
+                   help="imposed slips, comma-separated: 1 held, 0 advancing at P w / 2 pi (default: 1.0,0.98,0.96,0.9)")
     p.add_argument("--window", type=float, default=0.5, help="averaged fraction of the driven period, at its end (default: 0.5)")
     p.add_argument("--out", default="out/traction", help="output folder (default: out/traction)")
-    p.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scene key of every point, e.g. duration=1.0")
-    p.add_argument("--no-resume", action="store_true", help="rerun points that already have a complete summary.json")
-    p.add_argument("--png", default=None, help="also plot net force against slip to this file (needs matplotlib)")
-    a = p.parse_args(list(argv))
+    p.add_argument("--set", action="append", metavar="KEY=VALUE",
+                   help="override a scene key of every point, e.g. duration=1.0 (default: none)")
+    p.add_argument("--no-resume", action="store_true", help="rerun points that already have a complete summary.json (default: off)")
+    p.add_argument("--png", default=None, help="also plot net force against slip to this file, needs matplotlib (default: none)")
+    return p
+
+
+def traction_command(argv: Sequence[str]) -> int:
+    """``graindrill traction [SCENE] --rpm ... --slip ...``: run the rig, write traction.json (and traction.png)."""
+    a = build_parser().parse_args(list(argv))
     rec = run_rig(a.scene, _floats(a.rpm, "--rpm"), _floats(a.slip, "--slip"), Path(a.out), a.set or [], a.window,
                   resume=not a.no_resume)
     for pr in rec["predictions"]:
