@@ -2,6 +2,7 @@
 
     python scripts/bench_grain.py --device cpu --max-n 100000 --json out/bench_cpu.json
     python scripts/bench_grain.py --device cuda --card h100 --json out/bench_h100.json
+    python scripts/bench_grain.py --device cpu --sizes 10000,100000 --threads 1,2 --json docs/bench/grain_threads.json
 
 Each bed is a jittered FCC stack (each sphere resting on its supports) of soybeans (d = 6 mm +- 10 %) in a steel box, settled
 briefly (``--settle-steps`` in stages from 10 g down to 1 g, velocities zeroed between
@@ -18,6 +19,9 @@ counted from the array layout and the measured mean neighbour and contact counts
 
 The bandwidth bound is ``bandwidth / compulsory bytes`` (the card's bandwidth: ``--bandwidth``
 or ``--card``: H100 SXM 3.35e12 B/s, H200 4.8e12 B/s).
+
+``--threads 1,2`` times each variant with each CPU thread count (``DemSolver.Config.threads``,
+:mod:`graindrill.parallel`) on the same settled bed, and reports the speed-up over the first.
 """
 
 from __future__ import annotations
@@ -59,7 +63,8 @@ def parse_variants(text: str | None) -> list[dict]:
     """``"block_dim=128,max_registers=64;fast_math=1"`` -> solver-option dicts ([{}] when empty)."""
     if not text:
         return [{}]
-    kinds = {"block_dim": int, "max_registers": int, "fast_math": lambda v: bool(int(v)), "touch_first": lambda v: bool(int(v))}
+    kinds = {"block_dim": int, "max_registers": int, "fast_math": lambda v: bool(int(v)), "touch_first": lambda v: bool(int(v)),
+             "threads": int}
     out = []
     for item in text.split(";"):
         opts = {}
@@ -151,6 +156,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--json", default=None, help="write the results here")
     ap.add_argument("--variants", default=None, help="solver code-generation variants timed on each bed, ';'-separated, "
                     "e.g. 'block_dim=256;block_dim=128;max_registers=64;fast_math=1' (CUDA)")
+    ap.add_argument("--threads", default=None, help="comma-separated CPU thread counts, each timed with every variant "
+                    "(default: the solver's, all cores)")
     ap.add_argument("--test", action="store_true", help="tiny fast run (for the test suite)")
     args = ap.parse_args(argv)
     if hasattr(wp.config, "log_level"):
@@ -166,13 +173,18 @@ def main(argv: list[str] | None = None) -> int:
         sizes, args.steps, args.settle_steps = [300], 20, 40
     args.guess_rate = 2e9 if dev.is_cuda else 3e6
     args.variants = parse_variants(args.variants)
-    print(f"device {dev} ({'CUDA' if dev.is_cuda else 'CPU, warp kernels on one core'}), {args.precision}")
+    if args.threads:
+        args.variants = [{**v, "threads": int(t)} for v in args.variants for t in args.threads.split(",")]
+    print(f"device {dev} ({'CUDA' if dev.is_cuda else f'CPU, {os.cpu_count()} cores'}), {args.precision}")
     head = f"{'variant':>24} {'n':>9} {'nbrs':>5} {'cont':>5} {'steps':>6} {'p-steps/s':>10} {'B/p-s':>6} {'gatherB':>7}"
-    head += f" {'bound':>9} {'of bound':>8} {'rebuilds':>8}"
+    head += f" {'bound':>9} {'of bound':>8} {'rebuilds':>8} {'speed-up':>8}"
     print(head)
     rows = []
     for n in sizes:
+        first = None
         for row in run_size(n, args):
+            first = first or row
+            row["speedup_vs_first"] = row["particle_steps_per_s"] / first["particle_steps_per_s"]
             rows.append(row)
             bound = f"{row['bandwidth_bound']:.2e}" if "bandwidth_bound" in row else "-"
             frac = f"{row['fraction_of_bound']:.1%}" if "fraction_of_bound" in row else "-"
@@ -180,13 +192,15 @@ def main(argv: list[str] | None = None) -> int:
             print(
                 f"{name:>24} {n:>9} {row['mean_neighbors']:>5.1f} {row['mean_contacts']:>5.2f} {row['steps']:>6} "
                 f"{row['particle_steps_per_s']:>10.3e} "
-                f"{row['bytes_compulsory']:>6.0f} {row['bytes_gathers']:>7.0f} {bound:>9} {frac:>8} {row['rebuilds_during_timing']:>8}",
+                f"{row['bytes_compulsory']:>6.0f} {row['bytes_gathers']:>7.0f} {bound:>9} {frac:>8} {row['rebuilds_during_timing']:>8} "
+                f"{row['speedup_vs_first']:>8.2f}",
                 flush=True,
             )
     if args.json:
         out = {
             "device": str(dev),
             "name": getattr(dev, "name", str(dev)),
+            "cpu_cores": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count(),
             "precision": args.precision,
             "bandwidth": args.bandwidth,
             "results": rows,

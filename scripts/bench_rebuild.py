@@ -97,7 +97,8 @@ def main(argv: list[str] | None = None) -> int:
             o = [wp.zeros(nl.n, dtype=wp.int32, device=dev), wp.zeros(shape, dtype=wp.int32, device=dev),
                  wp.zeros(nl.n, dtype=wp.int32, device=dev), wp.zeros(shape, dtype=sol.vec3, device=dev),
                  wp.zeros(nl.n, dtype=sol.vec3, device=dev), wp.zeros(4, dtype=wp.int32, device=dev)]
-            launch = lambda kn=kn, o=o: wp.launch(kn.build, nl.n, inputs=[  # noqa: E731
+            lead = [0] if kn.build.adj.args[0].label == "offset" else []  # kernels since the CPU threads take an offset
+            launch = lambda kn=kn, o=o, lead=lead: wp.launch(kn.build, nl.n, inputs=lead + [  # noqa: E731
                 a.x, a.radius, 1, nl.ids, nl.keys, gl, inv_cell, dims, nl.cell_start, nl.cell_end, sol.scalar(sol.skin),
                 nl.capacity, 1, nl.count, nl.nbr, nl.mask, nl.spring], outputs=o, device=dev)
             launch()

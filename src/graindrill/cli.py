@@ -22,6 +22,8 @@ def _run(args: argparse.Namespace) -> int:
     sets = list(args.set or [])
     if args.rrd:  # --rrd FILE: the recording effect on, writing FILE
         sets += ["effects.recording=true", "recording.file=" + json.dumps(str(args.rrd))]
+    if args.threads is not None:  # --threads N: physics.threads (checked with the scene's other keys)
+        sets += ["physics.threads=" + args.threads]
     scene = load_scene(args.scene, sets)
     from graindrill.effects import check_available
 
@@ -98,6 +100,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--set", action="append", metavar="KEY=VALUE", help="override a scene key, e.g. rotors.screws.rpm=240")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.add_argument("--rrd", default=None, metavar="FILE", help="also write a Rerun recording to FILE (turns effects.recording on)")
+    run.add_argument("--threads", default=None, metavar="N", help="CPU threads for the grain kernels (sets physics.threads; "
+                     "default: all cores)")
     run.set_defaults(func=_run)
     view = sub.add_parser("view", help="open a Rerun recording (.rrd) in the viewer, or say how to")
     view.add_argument("file", help="the .rrd file")

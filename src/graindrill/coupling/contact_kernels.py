@@ -21,6 +21,8 @@ FLAG_DEEP = 1
 FLAG_CONTACTS = 2
 FLAG_OVERLAP = 3  # largest overlap / radius, packed: int(1e4 ratio) * 32 + part (atomic max; read by the guards)
 N_FLAGS = 4
+#: how the atomics combine each flag of a world's block (graindrill.parallel.Partial folds per-thread copies so)
+FLAG_OPS = ("add", "add", "add", "max")
 OVERLAP_SCALE = 1.0e4
 
 
@@ -191,6 +193,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
 
     @wp.kernel(module="unique", enable_backward=False)
     def machine_contact(
+        offset: int,
         x_in: wp.array(dtype=vec3),
         v_in: wp.array(dtype=vec3),
         w_in: wp.array(dtype=vec3),
@@ -234,7 +237,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         body_torque_out: wp.array(dtype=vec3),
         flags_out: wp.array(dtype=wp.int32),
     ):
-        i = wp.tid()
+        i = wp.tid() + offset
         zero = scalar(0.0)
         xi = x_in[i]
         r = radius_in[i]
@@ -281,6 +284,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
 
     @wp.kernel(module="unique", enable_backward=False)
     def permute_slots(
+        offset: int,
         new_to_old: wp.array(dtype=wp.int32),
         n_slots: int,
         part_in: wp.array2d(dtype=wp.int32),
@@ -288,7 +292,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         part_out: wp.array2d(dtype=wp.int32),
         spring_out: wp.array2d(dtype=vec3),
     ):
-        k = wp.tid()
+        k = wp.tid() + offset
         o = new_to_old[k]
         for s in range(n_slots):
             part_out[k, s] = part_in[o, s]

@@ -39,6 +39,7 @@ import warp as wp
 from graindrill.coupling.contact_kernels import carried_pose
 from graindrill.effects import Effect
 from graindrill.errors import InputError
+from graindrill.parallel import OFFSET, Partial
 
 if TYPE_CHECKING:
     from graindrill.scene import Scene
@@ -56,6 +57,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
 
     @wp.kernel(module="unique", enable_backward=False)
     def bore_flow(
+        offset: int,
         x_in: wp.array(dtype=vec3),
         v_in: wp.array(dtype=vec3),
         mass_in: wp.array(dtype=scalar),
@@ -70,7 +72,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         driven: int,
         acc_out: wp.array(dtype=wp.float64),
     ):
-        i = wp.tid()
+        i = wp.tid() + offset
         zero = scalar(0.0)
         wb = body_w_in[body]
         X, q = carried_pose(body_x0_in[body], body_q0_in[body], body_v_in[body], wb, tau)
@@ -150,9 +152,9 @@ class ConveyorEffect(Effect):
         sc = s.scalar
         driven = sim.time - self.h >= self.drive_t - 1e-12
         p = self.params
-        wp.launch(self.k.bore_flow, dim=s.n, device=s.device, inputs=[
-            s.x, s.v, s.mass, poses.x0, poses.q0, poses.v, poses.w, g.slot(self.shell), sc(self.h), sc(p.shell_inner_radius),
-            sc(0.5 * p.shell_length), int(driven), self.acc])
+        g.solver.launch(self.k.bore_flow, s.n, inputs=[
+            OFFSET, s.x, s.v, s.mass, poses.x0, poses.q0, poses.v, poses.w, g.slot(self.shell), sc(self.h), sc(p.shell_inner_radius),
+            sc(0.5 * p.shell_length), int(driven), Partial(self.acc)])
         self.row_steps += 1
         if driven:
             self.driven_steps += 1

@@ -153,7 +153,8 @@ class DemGrainEffect(Effect):
         self.dt = h / self.substeps
         self.solver = DemSolver(DemSolver.Config(precision=cfg.precision, device=device, dt=self.dt, dt_safety=cfg.dt_safety,
                                                  max_neighbors=cfg.max_neighbors, skin=cfg.skin, gravity=tuple(scene.physics.gravity),
-                                                 block_dim=cfg.block_dim, max_registers=cfg.max_registers, fast_math=cfg.fast_math),
+                                                 block_dim=cfg.block_dim, max_registers=cfg.max_registers, fast_math=cfg.fast_math,
+                                                 threads=scene.physics.threads),
                                 table, walls, self.state, providers=[self.contact])
         hist = _remap_history(bed.history, old_to_new)
         self.solver.import_history(self.state, hist)

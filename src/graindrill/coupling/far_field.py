@@ -28,6 +28,7 @@ import warp as wp
 
 from graindrill.effects import Effect
 from graindrill.errors import InputError
+from graindrill.parallel import OFFSET
 
 
 @functools.cache
@@ -37,8 +38,8 @@ def load_kernel(scalar: Any) -> Any:
     vec3 = wp.types.vector(3, scalar)
 
     @wp.kernel(module="unique", enable_backward=False)
-    def apply_load(load_in: wp.array(dtype=scalar), p_in: wp.array(dtype=scalar), force_ext_out: wp.array(dtype=vec3)):
-        i = wp.tid()
+    def apply_load(offset: int, load_in: wp.array(dtype=scalar), p_in: wp.array(dtype=scalar), force_ext_out: wp.array(dtype=vec3)):
+        i = wp.tid() + offset
         w = load_in[i]
         if w > scalar(0.0):
             force_ext_out[i] = force_ext_out[i] - vec3(scalar(0.0), scalar(0.0), w * p_in[0])
@@ -116,10 +117,10 @@ class FarFieldEffect(Effect):
     # ---- contact provider ----
     def apply(self, solver: Any, state: Any, dt: float) -> None:
         if state.n:
-            wp.launch(self._kernel, dim=state.n, inputs=[self.load, self.p_dev], outputs=[state.force_ext], device=solver.device)
+            solver.launch(self._kernel, state.n, inputs=[OFFSET, self.load, self.p_dev], outputs=[state.force_ext])
 
     def reorder(self, solver: Any, new_to_old: wp.array, old_to_new: wp.array) -> None:
-        wp.launch(solver.kn.gather_scalar, solver.n, inputs=[new_to_old, self.load], outputs=[self._scr], device=solver.device)
+        solver.launch(solver.kn.gather_scalar, solver.n, inputs=[OFFSET, new_to_old, self.load], outputs=[self._scr])
         wp.copy(self.load, self._scr, count=solver.n)
 
     # ---- stepping ----

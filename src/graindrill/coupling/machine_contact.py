@@ -26,6 +26,11 @@ source of geometry), held as a ``wp.Mesh``. Per DEM substep, one kernel per part
 
 The constant rolling-resistance couple acts on the particle only (it is dissipative and
 applied implicitly by the integrator); its reaction on the body is not transferred.
+
+On the CPU the kernel is split over the solver's threads (:mod:`graindrill.parallel`): the
+per-particle outputs are bitwise those of one thread; the body wrenches (float atomics) are
+summed per thread and folded in thread order, so they differ from one thread's in rounding
+only (deterministic for a given thread count); the integer flags are exact.
 """
 
 
@@ -39,6 +44,7 @@ from graindrill.coupling.band_reject import BAND_WIDTH, part_record
 from graindrill.coupling.contact_kernels import (  # noqa: F401 (FLAG_* re-exported for the guards)
     FLAG_CONTACTS,
     FLAG_DEEP,
+    FLAG_OPS,
     FLAG_OVERLAP,
     FLAG_SLOT_OVERFLOW,
     N_FLAGS,
@@ -46,6 +52,7 @@ from graindrill.coupling.contact_kernels import (  # noqa: F401 (FLAG_* re-expor
     kernels,
 )
 from graindrill.errors import SimulationError
+from graindrill.parallel import OFFSET, Partial
 
 
 class BodyPoses:
@@ -179,20 +186,21 @@ class MachineContact:
         """Accumulate grain-machine forces into the state's external force arrays."""
         if state.n == 0:
             return
-        wp.launch(self.k.machine_contact, dim=state.n, device=self.device, inputs=[
-            state.x, state.v, state.w, state.radius, state.mass, state.material, state.pid, self.world_of_pid, self.nworld,
+        solver.launch(self.k.machine_contact, state.n, min_chunk=512, inputs=[
+            OFFSET, state.x, state.v, state.w, state.radius, state.mass, state.material, state.pid, self.world_of_pid, self.nworld,
             solver.pairs, solver.table.n,
             self.part_mesh, self.part_mat, self.part_lo, self.part_hi, self.part_band, self.part_local,
             self.cbody, self.cbody_first_w, self.world_cbody_first_w, self.cap_a, self.cap_b, self.cap_r,
             self.poses.x0, self.poses.q0, self.poses.v, self.poses.w, self.poses.com,
             self.scalar(self.tau), self.scalar(self.com_tau), self.scalar(dt), self.scalar(self.weight), self.clamp, self.n_slots,
             self.slot_part, self.slot_spring,
-            state.force_ext, state.torque_ext, state.roll_ext, self.body_force, self.body_torque, self.flags])
+            state.force_ext, state.torque_ext, state.roll_ext,
+            Partial(self.body_force), Partial(self.body_torque), Partial(self.flags, FLAG_OPS)])
 
     def reorder(self, solver: Any, new_to_old: wp.array, old_to_new: wp.array) -> None:
         """Permute the history slots with the particles."""
-        wp.launch(self.k.permute_slots, dim=solver.n, device=self.device,
-                  inputs=[new_to_old, self.n_slots, self.slot_part, self.slot_spring, self._scr_part, self._scr_spring])
+        solver.launch(self.k.permute_slots, solver.n,
+                      inputs=[OFFSET, new_to_old, self.n_slots, self.slot_part, self.slot_spring, self._scr_part, self._scr_spring])
         wp.copy(self.slot_part, self._scr_part)
         wp.copy(self.slot_spring, self._scr_spring)
 

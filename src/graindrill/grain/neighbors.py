@@ -30,6 +30,8 @@ from graindrill.errors import InputError
 MAX_CAPACITY = 32
 MAX_DIM = 1024  # cells per axis (10-bit Morton coordinates)
 FLAG_OVERFLOW, FLAG_MAX_NEEDED, FLAG_REBUILDS = 1, 2, 3
+#: how the build kernel's atomics combine each flag (graindrill.parallel.Partial folds per-thread copies so)
+FLAG_OPS = ("add", "add", "max", "add")
 
 
 @wp.func
@@ -72,6 +74,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
 
     @wp.kernel(module="unique", enable_backward=False)
     def cell_keys(
+        offset: int,
         x_in: wp.array(dtype=vec3),
         lower: vec3,
         inv_cell: scalar,
@@ -79,38 +82,42 @@ def kernels(scalar: Any) -> SimpleNamespace:
         keys_out: wp.array(dtype=wp.int32),
         ids_out: wp.array(dtype=wp.int32),
     ):
-        i = wp.tid()
+        i = wp.tid() + offset
         c = cell_of(x_in[i], lower, inv_cell, dims)
         keys_out[i] = _spread(c[0]) | (_spread(c[1]) << 1) | (_spread(c[2]) << 2)
         ids_out[i] = i
 
     @wp.kernel(module="unique", enable_backward=False)
-    def inverse(perm_in: wp.array(dtype=wp.int32), inv_out: wp.array(dtype=wp.int32)):
-        k = wp.tid()
+    def inverse(offset: int, perm_in: wp.array(dtype=wp.int32), inv_out: wp.array(dtype=wp.int32)):
+        k = wp.tid() + offset
         inv_out[perm_in[k]] = k
 
     @wp.kernel(module="unique", enable_backward=False)
-    def gather_vec3(perm_in: wp.array(dtype=wp.int32), a_in: wp.array(dtype=vec3), a_out: wp.array(dtype=vec3)):
-        k = wp.tid()
+    def gather_vec3(offset: int, perm_in: wp.array(dtype=wp.int32), a_in: wp.array(dtype=vec3), a_out: wp.array(dtype=vec3)):
+        k = wp.tid() + offset
         a_out[k] = a_in[perm_in[k]]
 
     @wp.kernel(module="unique", enable_backward=False)
-    def gather_scalar(perm_in: wp.array(dtype=wp.int32), a_in: wp.array(dtype=scalar), a_out: wp.array(dtype=scalar)):
-        k = wp.tid()
+    def gather_scalar(offset: int, perm_in: wp.array(dtype=wp.int32), a_in: wp.array(dtype=scalar), a_out: wp.array(dtype=scalar)):
+        k = wp.tid() + offset
         a_out[k] = a_in[perm_in[k]]
 
     @wp.kernel(module="unique", enable_backward=False)
-    def gather_int(perm_in: wp.array(dtype=wp.int32), a_in: wp.array(dtype=wp.int32), a_out: wp.array(dtype=wp.int32)):
-        k = wp.tid()
+    def gather_int(offset: int, perm_in: wp.array(dtype=wp.int32), a_in: wp.array(dtype=wp.int32), a_out: wp.array(dtype=wp.int32)):
+        k = wp.tid() + offset
         a_out[k] = a_in[perm_in[k]]
 
     @wp.kernel(module="unique", enable_backward=False)
-    def gather_rows(perm_in: wp.array(dtype=wp.int32), a_in: wp.array2d(dtype=vec3), a_out: wp.array2d(dtype=vec3)):
-        s, k = wp.tid()
-        a_out[s, k] = a_in[s, perm_in[k]]
+    def gather_rows(offset: int, rows: int, perm_in: wp.array(dtype=wp.int32), a_in: wp.array2d(dtype=vec3),
+                    a_out: wp.array2d(dtype=vec3)):
+        k = wp.tid() + offset
+        p = perm_in[k]
+        for s in range(rows):
+            a_out[s, k] = a_in[s, p]
 
     @wp.kernel(module="unique", enable_backward=False)
     def permute_list(
+        offset: int,
         reorder: int,
         perm_in: wp.array(dtype=wp.int32),
         inv_in: wp.array(dtype=wp.int32),
@@ -123,7 +130,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         mask_out: wp.array(dtype=wp.int32),
         spring_out: wp.array2d(dtype=vec3),
     ):
-        k = wp.tid()
+        k = wp.tid() + offset
         p = k
         if reorder != 0:
             p = perm_in[k]
@@ -145,9 +152,10 @@ def kernels(scalar: Any) -> SimpleNamespace:
 
     @wp.kernel(module="unique", enable_backward=False)
     def cell_ranges(
-        keys_in: wp.array(dtype=wp.int32), n: int, dims: wp.vec3i, start_out: wp.array(dtype=wp.int32), end_out: wp.array(dtype=wp.int32)
+        offset: int, keys_in: wp.array(dtype=wp.int32), n: int,
+        dims: wp.vec3i, start_out: wp.array(dtype=wp.int32), end_out: wp.array(dtype=wp.int32)
     ):
-        k = wp.tid()
+        k = wp.tid() + offset
         key = keys_in[k]
         lin = (_compact(key >> 2) * dims[1] + _compact(key >> 1)) * dims[0] + _compact(key)
         if k == 0:
@@ -161,6 +169,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
 
     @wp.kernel(module="unique", enable_backward=False)
     def build(
+        offset: int,
         x_in: wp.array(dtype=vec3),
         radius_in: wp.array(dtype=scalar),
         reordered: int,
@@ -185,7 +194,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         xref_out: wp.array(dtype=vec3),
         flags_out: wp.array(dtype=wp.int32),
     ):
-        i = wp.tid()
+        i = wp.tid() + offset
         xi = x_in[i]
         ri = radius_in[i]
         c = cell_of(xi, lower, inv_cell, dims)

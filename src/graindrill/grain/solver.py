@@ -22,15 +22,26 @@ from typing import Any, Protocol
 import numpy as np
 import warp as wp
 
+from graindrill import parallel
 from graindrill.errors import InputError, SimulationError
 from graindrill.fields import param, validate
 from graindrill.grain import contact
 from graindrill.grain.materials import PAIR_WIDTH, MaterialTable
-from graindrill.grain.neighbors import FLAG_MAX_NEEDED, FLAG_OVERFLOW, Grid, NeighborList, cell_size, export_history, import_history
+from graindrill.grain.neighbors import (
+    FLAG_MAX_NEEDED,
+    FLAG_OPS,
+    FLAG_OVERFLOW,
+    Grid,
+    NeighborList,
+    cell_size,
+    export_history,
+    import_history,
+)
 from graindrill.grain.neighbors import kernels as nbr_kernels
 from graindrill.grain.state import GrainState, scalar_type
 from graindrill.grain.timestep import DEFAULT_SAFETY, check_dt, default_dt, max_dt, min_rayleigh_time
 from graindrill.grain.walls import KIND_NONE, WALL_PARAMS, Bin, check_bin, wall_geometry
+from graindrill.parallel import MAX_THREADS, OFFSET, Partial
 
 
 class ContactProvider(Protocol):
@@ -70,6 +81,7 @@ def _kernels(scalar: Any, max_registers: int = 0, fast_math: bool = False) -> Si
     @wp.kernel(module="unique", enable_backward=False, cuda_max_registers=max_registers or None,
                module_options={"fast_math": True} if fast_math else None)
     def step(
+        offset: int,
         x_in: wp.array(dtype=vec3),
         v_in: wp.array(dtype=vec3),
         w_in: wp.array(dtype=vec3),
@@ -107,7 +119,7 @@ def _kernels(scalar: Any, max_registers: int = 0, fast_math: bool = False) -> Si
         torque_out: wp.array(dtype=vec3),
         roll_out: wp.array(dtype=scalar),
     ):
-        i = wp.tid()
+        i = wp.tid() + offset
         xi = x_in[i]
         vi = v_in[i]
         wi = w_in[i]
@@ -218,7 +230,7 @@ def _kernels(scalar: Any, max_registers: int = 0, fast_math: bool = False) -> Si
         w_out[i] = w_new
         dr = x_new - xref_in[i]
         if wp.dot(dr, dr) > half_skin2:
-            rebuild_out[0] = 1
+            rebuild_out[0] = 1  # a plain store of the same value from any thread or chunk (no read-modify-write)
 
     return SimpleNamespace(step=step)
 
@@ -246,6 +258,8 @@ class DemSolver:
         block_dim: int = param(256, lo=32, hi=1024, doc="CUDA threads per block of the step kernel (a multiple of 32)")
         max_registers: int = param(64, lo=0, hi=255, doc="CUDA register cap per thread of the step kernel (0: the compiler's; "
                                                           "64: +18 % on an H100, docs/grain.md)")
+        threads: int | None = param(None, lo=1, hi=MAX_THREADS, doc="CPU threads the kernels are split over (None: this "
+                                    "machine's usable cores); ignored on CUDA")
         fast_math: bool = param(True, doc="CUDA fast math in the step kernel (approximate float32 division and square root; "
                                           "+22 % on an H100, docs/grain.md); ignored on CPU, where -ffast-math would drop NaN checks")
 
@@ -264,6 +278,8 @@ class DemSolver:
         self.table, self.bin, self.providers = table, bin, list(providers)
         self.device = state.device
         self.n = state.n
+        #: CPU threads of every per-particle kernel (1 on CUDA: one launch, graph capture unchanged)
+        self.threads = 1 if self.device.is_cuda else parallel.resolve_threads(config.threads, "grain.threads")
         self.scalar = scalar_type(config.precision)
         self.vec3 = state.vec3
         if config.block_dim % 32:
@@ -322,6 +338,7 @@ class DemSolver:
         self.torque = wp.zeros(self.n, dtype=self.vec3, **z)
         self.roll = wp.zeros(self.n, dtype=self.scalar, **z)
         self._graphs: dict[tuple, Any] = {}
+        self._launches: dict[tuple, Any] = {}  # recorded CPU launches (graindrill.parallel)
         self.gravity = tuple(config.gravity)  # may be changed between steps (e.g. fast settling)
         self.raise_on_overflow = True  # False: graindrill.guards polls nl.flags and reports overflow
 
@@ -357,17 +374,23 @@ class DemSolver:
                 p.apply(self, state_in, dt)
         s, nl = state_in, self.nl
         g = self.vec3(*[float(c) for c in self.gravity])
-        wp.launch(
+        self.launch(
             self.k.step,
-            dim=self.n,
-            inputs=[s.x, s.v, s.w, s.radius, s.mass, s.inertia, s.material, has_ext, s.force_ext, s.torque_ext, s.roll_ext,
+            self.n,
+            inputs=[OFFSET, s.x, s.v, s.w, s.radius, s.mass, s.inertia, s.material, has_ext, s.force_ext, s.torque_ext, s.roll_ext,
                     self.pairs, self.table.n, g, self.scalar(dt), int(self.config.clamp_normal),
                     nl.count, nl.nbr, nl.mask, nl.spring,
                     self.wall_kind, self.n_walls, self.wall_p, self.wall_mat, self.wall_mask, self.wall_spring,
                     nl.x_ref, self.scalar((0.5 * self.skin) ** 2), int(self.config.store_forces)],
             outputs=[state_out.x, state_out.v, state_out.w, nl.rebuild, self.force, self.torque, self.roll],
-            device=self.device, block_dim=self.config.block_dim,
+            block_dim=self.config.block_dim, min_chunk=256,
         )  # fmt: skip
+
+    def launch(self, kernel: Any, dim: int, inputs: Sequence = (), outputs: Sequence = (), block_dim: int | None = None,
+               min_chunk: int = parallel.MIN_CHUNK) -> None:
+        """:func:`graindrill.parallel.launch` on this solver's device and threads (kernels take ``OFFSET`` first)."""
+        parallel.launch(kernel, dim, inputs, outputs, device=self.device, threads=self.threads, block_dim=block_dim,
+                        min_chunk=min_chunk, cache=self._launches)
 
     def simulate(self, a: GrainState, b: GrainState, n_steps: int, dt: float | None = None, graph: bool | None = None) -> GrainState:
         """Step ``a -> b -> a ...`` ``n_steps`` times; return the state holding the result.
@@ -405,33 +428,34 @@ class DemSolver:
         gl = self.vec3(*[float(c) for c in self.grid.lower])
         inv_cell = self.scalar(1.0 / self.grid.cell)
         dims = wp.vec3i(*self.grid.dims)
-        dev = self.device
-        wp.launch(kn.cell_keys, n, inputs=[s.x, gl, inv_cell, dims], outputs=[nl.keys, nl.ids], device=dev)
-        wp.utils.radix_sort_pairs(nl.keys, nl.ids, n)
+        run = self.launch
+        run(kn.cell_keys, n, inputs=[OFFSET, s.x, gl, inv_cell, dims], outputs=[nl.keys, nl.ids])
+        parallel.sort_pairs(nl.keys, nl.ids, n, self.threads)
         reorder = int(self.config.reorder)
         if reorder:
-            wp.launch(kn.inverse, n, inputs=[nl.ids], outputs=[nl.inv], device=dev)
+            run(kn.inverse, n, inputs=[OFFSET, nl.ids], outputs=[nl.inv])
             shared = state_out.radius.ptr == s.radius.ptr
             for arr, scr, kern in self._reorder_arrays(s, state_out, shared):
-                wp.launch(kern, n, inputs=[nl.ids, arr], outputs=[scr], device=dev)
+                run(kern, n, inputs=[OFFSET, nl.ids, arr], outputs=[scr])
                 wp.copy(arr, scr)
             if self.n_walls:
-                wp.launch(kn.gather_rows, (self.n_walls, n), inputs=[nl.ids, self.wall_spring], outputs=[self._scr_rows], device=dev)
+                run(kn.gather_rows, n, inputs=[OFFSET, self.n_walls, nl.ids, self.wall_spring], outputs=[self._scr_rows])
                 wp.copy(self.wall_spring, self._scr_rows)
             for p in self.providers:
                 hook = getattr(p, "reorder", None)
                 if hook is not None:
                     hook(self, nl.ids, nl.inv)
-        wp.launch(
-            kn.permute_list, n, inputs=[reorder, nl.ids, nl.inv, nl.count, nl.nbr, nl.mask, nl.spring],
-            outputs=[nl.old_count, nl.old_nbr, nl.old_mask, nl.old_spring], device=dev,
+        run(
+            kn.permute_list, n, inputs=[OFFSET, reorder, nl.ids, nl.inv, nl.count, nl.nbr, nl.mask, nl.spring],
+            outputs=[nl.old_count, nl.old_nbr, nl.old_mask, nl.old_spring], min_chunk=512,
         )  # fmt: skip
-        wp.launch(kn.cell_ranges, n, inputs=[nl.keys, n, dims], outputs=[nl.cell_start, nl.cell_end], device=dev)
-        wp.launch(
+        run(kn.cell_ranges, n, inputs=[OFFSET, nl.keys, n, dims], outputs=[nl.cell_start, nl.cell_end])
+        run(
             kn.build, n,
-            inputs=[s.x, s.radius, reorder, nl.ids, nl.keys, gl, inv_cell, dims, nl.cell_start, nl.cell_end, self.scalar(self.skin),
-                    nl.capacity, int(self.config.touch_first), nl.old_count, nl.old_nbr, nl.old_mask, nl.old_spring],
-            outputs=[nl.count, nl.nbr, nl.mask, nl.spring, nl.x_ref, nl.flags], device=dev,
+            inputs=[OFFSET, s.x, s.radius, reorder, nl.ids, nl.keys, gl, inv_cell, dims, nl.cell_start, nl.cell_end,
+                    self.scalar(self.skin), nl.capacity, int(self.config.touch_first), nl.old_count, nl.old_nbr, nl.old_mask,
+                    nl.old_spring],
+            outputs=[nl.count, nl.nbr, nl.mask, nl.spring, nl.x_ref, Partial(nl.flags, FLAG_OPS)], min_chunk=256,
         )  # fmt: skip
         nl.rebuild.zero_()
 

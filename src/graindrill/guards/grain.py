@@ -31,6 +31,7 @@ from graindrill.coupling.contact_kernels import FLAG_DEEP, FLAG_OVERLAP, FLAG_SL
 from graindrill.grain.neighbors import FLAG_MAX_NEEDED, FLAG_OVERFLOW
 from graindrill.guards import Trip
 from graindrill.guards import kernels as gk
+from graindrill.parallel import OFFSET, Partial
 
 if TYPE_CHECKING:
     from graindrill.scene import Guards as GuardsConfig
@@ -116,13 +117,13 @@ class GrainGuard:
         if sol.n:
             v3 = self.k.vec3
             load = self.load if self.load is not None else self._empty
-            wp.launch(self.k.grain_reduce, dim=sol.n, device=sol.device, inputs=[
-                s.x, s.v, s.w, s.radius, s.mass, s.inertia, s.material, sol.pairs, sol.table.n,
+            sol.launch(self.k.grain_reduce, sol.n, min_chunk=1024, inputs=[
+                OFFSET, s.x, s.v, s.w, s.radius, s.mass, s.inertia, s.material, sol.pairs, sol.table.n,
                 nl.count, nl.nbr, nl.mask, nl.spring,
                 sol.wall_kind, sol.n_walls, sol.wall_p, sol.wall_mat, sol.wall_mask, sol.wall_spring,
                 v3(*[float(c) for c in sol.gravity]), v3(*self.box_lo.tolist()), v3(*self.box_hi.tolist()),
                 sol.scalar(self.config.max_overlap), int(self.load is not None), load,
-                self.world, s.pid, self.world_of_pid, self.acc, self.idx])
+                self.world, s.pid, self.world_of_pid, Partial(self.acc, gk.ACC_OPS), Partial(self.idx, gk.IDX_OPS)])
         return self.acc.numpy().copy(), self.idx.numpy().copy()
 
     def energy(self, sim: Simulation, acc: np.ndarray) -> dict[str, float]:

@@ -18,6 +18,10 @@ domain box (``IDX_OUTSIDE``), an overlap beyond ``max_overlap`` (``IDX_OVER``).
 
 With ``world >= 0`` (parallel worlds, :mod:`graindrill.coupling.batch`) only the particles
 whose permanent id belongs to that world (``world_of_pid[pid[i]] == world``) are counted.
+
+On the CPU the pass is split over the solver's threads (per-thread partial sums folded in
+thread order, :mod:`graindrill.parallel`): the counts, first offenders and maximum are exact;
+the float64 sums differ from one thread's in rounding only.
 """
 
 import functools
@@ -34,6 +38,9 @@ N_ACC = 6
 IDX_NONFINITE, IDX_NONFINITE_FIRST, IDX_OUTSIDE, IDX_OUTSIDE_FIRST, IDX_OVER, IDX_OVER_FIRST = range(6)
 N_IDX = 6
 NO_INDEX = 2**31 - 1
+#: how the atomics combine each entry (graindrill.parallel.Partial folds per-thread copies so)
+ACC_OPS = ("add", "add", "add", "add", "max", "add")
+IDX_OPS = ("add", "min", "add", "min", "add", "min")
 
 
 @wp.func
@@ -58,6 +65,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
 
     @wp.kernel(module="unique", enable_backward=False)
     def grain_reduce(
+        offset: int,
         x_in: wp.array(dtype=vec3),
         v_in: wp.array(dtype=vec3),
         w_in: wp.array(dtype=vec3),
@@ -89,7 +97,7 @@ def kernels(scalar: Any) -> SimpleNamespace:
         acc_out: wp.array(dtype=wp.float64),
         idx_out: wp.array(dtype=wp.int32),
     ):
-        i = wp.tid()
+        i = wp.tid() + offset
         if world >= 0:  # one world of a batch: the others' particles are theirs to check
             if world_of_pid_in[pid_in[i]] != world:
                 return

@@ -12,11 +12,12 @@ point with its argument block built once (warp rebuilds it on every ``Launch.lau
 7 us for a kernel of 20 arguments).
 """
 
-import ctypes
 from typing import Any
 
 import numpy as np
 import warp as wp
+
+from graindrill.parallel import DirectLaunch  # noqa: F401 (re-exported: its home was here)
 
 #: columns of the servos' float parameters (``servo_par``)
 SERVO_COLUMNS = ("gear", "slope", "lo", "hi", "gain", "bias0", "bias1", "ctrl_lo", "ctrl_hi", "ctrl_limited", "kept_below")
@@ -176,36 +177,6 @@ def correction_kernel(M: wp.array2d(dtype=wp.float64), qderiv: wp.array(dtype=wp
         dl = vec[2, i] - vec[0, i]
         delta[i] = dl
         qvel[i] = qvel[i] + dl
-
-
-class DirectLaunch:
-    """A recorded CPU launch (``wp.launch(..., record_cmd=True)``) called through its kernel's
-    entry point with the argument block built once; the arguments must not be replaced (the
-    arrays' memory is read in place at every call). Falls back to ``Launch.launch`` where warp's
-    internals are not the ones this was written against (warp 1.19)."""
-
-    def __init__(self, cmd: Any) -> None:
-        self.cmd = cmd
-        self._call = None
-        try:
-            if not cmd.device.is_cpu or cmd.block_dim > 1 or cmd.adjoint:
-                return
-            # the argument struct as warp's invoke() builds it (a field per kernel argument, typed by the recorded value)
-            fields = [(arg.label, type(cmd.params[1 + i])) for i, arg in enumerate(cmd.kernel.adj.args)]
-            self._args = type("ArgsStruct", (ctypes.Structure,), {"_fields_": fields})()
-            for i, field in enumerate(fields):
-                setattr(self._args, field[0], cmd.params[1 + i])
-            fwd, bounds, args = cmd.hooks.forward, ctypes.byref(cmd.params[0]), ctypes.byref(self._args)
-            self._call = lambda: fwd(bounds, args)
-        except (AttributeError, KeyError, TypeError, IndexError):
-            self._call = None
-
-    def launch(self) -> None:
-        """Run the kernel over its recorded inputs as they are now."""
-        if self._call is None:
-            self.cmd.launch()
-        else:
-            self._call()
 
 
 def host_array(a: np.ndarray, dtype: Any) -> wp.array:

@@ -1,0 +1,317 @@
+"""A CPU launch pool: one warp kernel split over several cores.
+
+Warp runs a CPU kernel on one core, but a CPU launch releases the GIL, so one kernel launched
+on disjoint sub-ranges from several Python threads runs in parallel. Warp has no launch
+offset, so every kernel launched through :func:`launch` takes an ``offset: int`` argument
+(passed as the :data:`OFFSET` placeholder) and starts with ``i = wp.tid() + offset``.
+
+:func:`launch` does one plain ``wp.launch`` with offset 0 on CUDA (graph capture unchanged),
+with one thread, or for a small range; on the CPU it otherwise splits ``[0, dim)`` into
+``threads`` contiguous chunks, launches them concurrently from a persistent thread pool
+(the caller runs the first chunk) and joins before returning.
+
+Warp's CPU atomics are plain read-modify-writes (``native/builtin.h``: ``T old = buf[0];
+buf[0] += value;``), not safe across concurrent launches. An output a kernel accumulates
+into with atomics is passed wrapped in :class:`Partial`: chunk 0 writes the array itself,
+chunk c > 0 a zeroed scratch copy of it, and after the join the copies are folded into the
+array in chunk order (sum, max or min). The result is deterministic for a given thread count
+but, for float sums, not bitwise equal to one thread's (the summation order differs).
+Kernels without atomics (each thread writing only its own elements) give bitwise the same
+result for any thread count.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import threading
+from collections.abc import Sequence
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any
+
+import numpy as np
+import warp as wp
+
+from graindrill.errors import InputError
+
+MAX_THREADS = 256
+#: ranges shorter than this per chunk run as one launch (the pool's hand-off costs ~20-50 us: a cheap
+#: kernel needs some 1e4 elements a chunk to gain; heavy kernels pass a smaller one)
+MIN_CHUNK = 16384
+#: when set, every launch and sort uses this smallest chunk instead of its own (tests: split small ranges)
+min_chunk_override: int | None = None
+
+
+class _Offset:
+    """Placeholder for the chunk's first index in a launch's ``inputs``."""
+
+    def __repr__(self) -> str:
+        return "OFFSET"
+
+
+OFFSET = _Offset()
+
+
+class Partial:
+    """An atomically accumulated output: per-chunk copies folded in chunk order by ``op``.
+
+    ``op``: ``"add"``, ``"max"`` or ``"min"`` (what the kernel's atomics do to it), or a
+    sequence of them, one per element along the first axis, repeated to its length (e.g. a
+    flags array that counts in some entries and keeps a maximum in others).
+    """
+
+    __slots__ = ("array", "op")
+
+    def __init__(self, array: wp.array, op: str | Sequence[str] = "add"):
+        ops = (op,) if isinstance(op, str) else tuple(op)
+        if not ops or any(o not in ("add", "max", "min") for o in ops):
+            raise ValueError(f"Partial op {op!r}: add, max or min (or a sequence of them)")
+        self.array, self.op = array, ops
+
+
+def default_threads() -> int:
+    """The cores this process may run on (``os.sched_getaffinity``), at most MAX_THREADS."""
+    try:
+        n = len(os.sched_getaffinity(0))
+    except AttributeError:  # not Linux
+        n = os.cpu_count() or 1
+    return max(1, min(MAX_THREADS, n))
+
+
+def resolve_threads(threads: int | None, key: str = "physics.threads") -> int:
+    """``threads`` checked against [1, MAX_THREADS] (InputError naming ``key``); None: all cores."""
+    if threads is None:
+        return default_threads()
+    if isinstance(threads, bool) or not isinstance(threads, (int, np.integer)) or not 1 <= int(threads) <= MAX_THREADS:
+        raise InputError(key, threads, f"an integer in [1, {MAX_THREADS}] (CPU threads per run)")
+    return int(threads)
+
+
+_pool: ThreadPoolExecutor | None = None
+_pool_size = 0
+_pool_lock = threading.Lock()
+_scratch: dict[tuple[int, int, int], wp.array] = {}
+
+
+def _executor(workers: int) -> ThreadPoolExecutor:
+    global _pool, _pool_size
+    with _pool_lock:
+        if _pool is None or _pool_size < workers:
+            old = _pool
+            _pool, _pool_size = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="graindrill-cpu"), workers
+            if old is not None:
+                old.shutdown(wait=False)
+        return _pool
+
+
+def chunks(dim: int, threads: int, min_chunk: int = MIN_CHUNK) -> list[tuple[int, int]]:
+    """Contiguous ``(lo, hi)`` ranges covering [0, dim): ``threads`` of them, fewer for small ``dim``."""
+    if min_chunk_override is not None:
+        min_chunk = min_chunk_override
+    k = max(1, min(threads, dim // max(1, min_chunk)))
+    edges = [dim * c // k for c in range(k + 1)]
+    return [(edges[c], edges[c + 1]) for c in range(k)]
+
+
+def _scratch_for(a: wp.array, c: int) -> wp.array:
+    key = (a.ptr, a.capacity, c)
+    s = _scratch.get(key)
+    if s is None or s.shape != a.shape or s.dtype != a.dtype:
+        s = wp.empty(a.shape, dtype=a.dtype, device=a.device)
+        _scratch[key] = s
+    return s
+
+
+_FOLD = {"add": np.add, "max": np.maximum, "min": np.minimum}
+
+
+def _rows(h: np.ndarray, ops: tuple[str, ...], op: str) -> Any:
+    """The index along axis 0 of the entries folded by ``op`` (all of them: a full slice)."""
+    if len(ops) == 1:
+        return slice(None)
+    return np.flatnonzero(np.resize(np.array(ops), h.shape[0]) == op)
+
+
+def _fold(dst: np.ndarray, src: np.ndarray, ops: tuple[str, ...]) -> None:
+    if len(ops) == 1:
+        _FOLD[ops[0]](dst, src, out=dst)
+        return
+    for op in set(ops):
+        r = _rows(dst, ops, op)
+        dst[r] = _FOLD[op](dst[r], src[r])
+
+
+def _identity(a: wp.array, ops: tuple[str, ...]) -> None:
+    if ops == ("add",):
+        a.zero_()
+        return
+    h = a.numpy()
+    info = np.iinfo(h.dtype) if np.issubdtype(h.dtype, np.integer) else np.finfo(h.dtype)
+    for op in set(ops):
+        h[_rows(h, ops, op)] = {"add": 0, "max": info.min, "min": info.max}[op]
+
+
+def _args(seq: Sequence, lo: int, c: int) -> list:
+    out = []
+    for v in seq:
+        if v is OFFSET:
+            out.append(lo)
+        elif isinstance(v, Partial):
+            out.append(v.array if c == 0 else _scratch_for(v.array, c))
+        else:
+            out.append(v)
+    return out
+
+
+class DirectLaunch:
+    """A recorded CPU launch (``wp.launch(..., record_cmd=True)``) called through its kernel's
+    entry point with the argument block built once; the arguments must not be replaced (the
+    arrays' memory is read in place at every call). Falls back to ``Launch.launch`` where warp's
+    internals are not the ones this was written against (warp 1.19)."""
+
+    def __init__(self, cmd: Any) -> None:
+        self.cmd = cmd
+        self._call = None
+        try:
+            if not cmd.device.is_cpu or cmd.block_dim > 1 or cmd.adjoint:
+                return
+            # the argument struct as warp's invoke() builds it (a field per kernel argument, typed by the recorded value)
+            fields = [(arg.label, type(cmd.params[1 + i])) for i, arg in enumerate(cmd.kernel.adj.args)]
+            self._args = type("ArgsStruct", (ctypes.Structure,), {"_fields_": fields})()
+            for i, field in enumerate(fields):
+                setattr(self._args, field[0], cmd.params[1 + i])
+            fwd, bounds, args = cmd.hooks.forward, ctypes.byref(cmd.params[0]), ctypes.byref(self._args)
+            self._call = lambda: fwd(bounds, args)
+        except (AttributeError, KeyError, TypeError, IndexError):
+            self._call = None
+
+    def launch(self) -> None:
+        """Run the kernel over its recorded inputs as they are now."""
+        if self._call is None:
+            self.cmd.launch()
+        else:
+            self._call()
+
+
+def _key_of(v: Any) -> Any:
+    """A hashable stand-in for one launch argument: arrays by address and shape, values by value."""
+    if isinstance(v, wp.array):
+        return (v.ptr, v.shape)
+    if isinstance(v, (int, float)):
+        return v
+    if isinstance(v, Partial):
+        return ("partial", v.array.ptr, v.array.shape)
+    if v is OFFSET:
+        return "offset"
+    if isinstance(v, ctypes.Array):  # warp vectors, matrices
+        return (type(v), bytes(v))
+    return (type(v), getattr(v, "value", id(v)))
+
+
+_recorded: dict[tuple, list[DirectLaunch]] = {}
+#: recorded launches kept per cache (the module's, or the caller's ``cache``); it is emptied when full
+MAX_RECORDED = 256
+
+
+def launch(
+    kernel: Any,
+    dim: int,
+    inputs: Sequence = (),
+    outputs: Sequence = (),
+    device: Any = None,
+    threads: int = 1,
+    block_dim: int | None = None,
+    min_chunk: int = MIN_CHUNK,
+    cache: dict | None = None,
+) -> None:
+    """``wp.launch(kernel, dim, inputs, outputs)`` over ``threads`` CPU cores (see the module doc).
+
+    ``inputs``/``outputs`` may hold :data:`OFFSET` (the chunk's first index, 0 for one launch)
+    and :class:`Partial`-wrapped arrays. CUDA: one plain ``wp.launch``. CPU: each chunk's
+    launch is recorded once per distinct argument set (arrays by address and shape, values
+    by value) in ``cache`` (default: the module's) and then called through its entry point
+    (:class:`DirectLaunch`: ~5 us instead of wp.launch's ~150 us for a kernel of 37
+    arguments); ``threads == 1`` or ``dim < 2 min_chunk``: one chunk, run in this thread.
+    A cache holds references to the arrays of its launches: give long-lived owners their own.
+    """
+    dev = wp.get_device(device)
+    kw = {} if block_dim is None else {"block_dim": block_dim}
+    if dev.is_cuda:  # one plain launch (CUDA graph capture sees exactly this)
+        wp.launch(kernel, dim=dim, inputs=_args(inputs, 0, 0), outputs=_args(outputs, 0, 0), device=dev, **kw)
+        return
+    key = (id(kernel), str(dev), int(dim), threads, min_chunk if min_chunk_override is None else min_chunk_override,
+           tuple(_key_of(v) for v in inputs), tuple(_key_of(v) for v in outputs))
+    store = _recorded if cache is None else cache
+    cmds = store.get(key)
+    if cmds is None:  # record each chunk's launch once, in this thread (the first also compiles and loads the module)
+        parts = chunks(int(dim), threads, min_chunk)
+        cmds = [DirectLaunch(wp.launch(kernel, dim=hi - lo, inputs=_args(inputs, lo, c), outputs=_args(outputs, lo, c),
+                                       device=dev, record_cmd=True, **kw)) for c, (lo, hi) in enumerate(parts)]
+        if len(store) >= MAX_RECORDED:
+            store.clear()
+        store[key] = cmds
+    if len(cmds) == 1:
+        cmds[0].launch()
+        return
+    partials = [v for v in list(inputs) + list(outputs) if isinstance(v, Partial)]
+    for v in partials:
+        for c in range(1, len(cmds)):
+            _identity(_scratch_for(v.array, c), v.op)
+    pool = _executor(max(1, threads - 1))
+    futures = [pool.submit(cmd.launch) for cmd in cmds[1:]]
+    err: BaseException | None = None
+    try:
+        cmds[0].launch()
+    except BaseException as exc:  # join the others before raising
+        err = exc
+    for f in futures:
+        try:
+            f.result()
+        except BaseException as exc:
+            err = err or exc
+    if err is not None:
+        raise err
+    for v in partials:
+        dst = v.array.numpy()
+        for c in range(1, len(cmds)):
+            _fold(dst, _scratch_for(v.array, c).numpy(), v.op)
+
+
+def sort_pairs(keys: wp.array, values: wp.array, n: int, threads: int = 1) -> None:
+    """Stable sort of ``keys[:n]`` carrying ``values[:n]`` (the arrays hold 2n, as radix_sort_pairs needs).
+
+    CUDA or one thread: ``wp.utils.radix_sort_pairs``. CPU with threads: the halves are sorted
+    concurrently by numpy (stable, GIL released) on the zero-copy host views and merged; a
+    stable sort's result is unique, so it is bitwise the radix sort's.
+    """
+    parts = chunks(n, threads, MIN_CHUNK) if not keys.device.is_cuda and threads > 1 else []
+    if len(parts) < 2:
+        wp.utils.radix_sort_pairs(keys, values, n)
+        return
+    k = keys.numpy()[:n]
+    v = values.numpy()[:n]
+
+    def sort_part(c: int) -> np.ndarray:
+        lo, hi = parts[c]
+        return lo + np.argsort(k[lo:hi], kind="stable")
+
+    pool = _executor(max(1, threads - 1))
+    futures = [pool.submit(sort_part, c) for c in range(1, len(parts))]
+    orders = [sort_part(0)] + [f.result() for f in futures]
+    order = orders[0]
+    for o in orders[1:]:  # stable merge: the earlier chunk wins ties
+        order = _merge(k, order, o)
+    k[:] = k[order]
+    v[:] = v[order]
+
+
+def _merge(k: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Stable merge of two index runs sorted by ``k`` (every index of ``a`` below those of ``b``)."""
+    ka, kb = k[a], k[b]
+    pos_b = np.searchsorted(ka, kb, side="right") + np.arange(len(b))
+    out = np.empty(len(a) + len(b), dtype=a.dtype)
+    mask = np.ones(len(out), dtype=bool)
+    mask[pos_b] = False
+    out[pos_b] = b
+    out[mask] = a
+    return out
