@@ -132,9 +132,21 @@ def run_size(n: int, args: argparse.Namespace) -> list[dict]:
     for k, opts in enumerate(args.variants):
         if k or opts:  # a fresh solver per variant, on the same settled bed (history rebuilt from scratch)
             sol = DemSolver(DemSolver.Config(**base, **opts), table, box, a)
-        row = time_solver(sol, a, b, n, args)
-        row.update(settle_seconds=t_settle, variant=opts)
-        rows.append(row)
+        if not args.threads:
+            row = time_solver(sol, a, b, n, args)
+            row.update(settle_seconds=t_settle, variant=opts)
+            rows.append(row)
+            continue
+        # thread counts: one solver (same lists, same bed), its threads switched; counts alternate, best of --repeat
+        best: dict[int, dict] = {}
+        for rep in range(args.repeat):
+            for t in args.threads:
+                sol.threads = t
+                row = time_solver(sol, a, b, n, args)
+                row.update(settle_seconds=t_settle, variant={**opts, "threads": t}, load_avg=os.getloadavg()[0], repeat=rep)
+                if t not in best or row["seconds"] < best[t]["seconds"]:
+                    best[t] = row
+        rows += [best[t] for t in args.threads]
     return rows
 
 
@@ -158,6 +170,7 @@ def main(argv: list[str] | None = None) -> int:
                     "e.g. 'block_dim=256;block_dim=128;max_registers=64;fast_math=1' (CUDA)")
     ap.add_argument("--threads", default=None, help="comma-separated CPU thread counts, each timed with every variant "
                     "(default: the solver's, all cores)")
+    ap.add_argument("--repeat", type=int, default=1, help="with --threads: time each count this many times, alternating; keep the best")
     ap.add_argument("--test", action="store_true", help="tiny fast run (for the test suite)")
     args = ap.parse_args(argv)
     if hasattr(wp.config, "log_level"):
@@ -174,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     args.guess_rate = 2e9 if dev.is_cuda else 3e6
     args.variants = parse_variants(args.variants)
     if args.threads:
-        args.variants = [{**v, "threads": int(t)} for v in args.variants for t in args.threads.split(",")]
+        args.threads = [int(t) for t in args.threads.split(",")]
     print(f"device {dev} ({'CUDA' if dev.is_cuda else f'CPU, {os.cpu_count()} cores'}), {args.precision}")
     head = f"{'variant':>24} {'n':>9} {'nbrs':>5} {'cont':>5} {'steps':>6} {'p-steps/s':>10} {'B/p-s':>6} {'gatherB':>7}"
     head += f" {'bound':>9} {'of bound':>8} {'rebuilds':>8} {'speed-up':>8}"

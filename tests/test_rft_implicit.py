@@ -216,7 +216,7 @@ def test_compiled_correction_matches_the_numpy_reference(tmp_path, monkeypatch):
     sim = Simulation(short_scene(2e-3))
     eff, d = sim.effects[0], sim.data
     fs = eff.full_step
-    assert fs._launch._call is not None and eff.kernel.batched.direct._call is not None
+    assert fs._launch._call is not None and all(c._call is not None for c in eff.kernel.batched.direct.cmds)
     passes = []
     for _ in range(150):
         sim.begin_step()

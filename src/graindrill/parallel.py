@@ -242,39 +242,58 @@ def launch(
     key = (id(kernel), str(dev), int(dim), threads, min_chunk if min_chunk_override is None else min_chunk_override,
            tuple(_key_of(v) for v in inputs), tuple(_key_of(v) for v in outputs))
     store = _recorded if cache is None else cache
-    cmds = store.get(key)
-    if cmds is None:  # record each chunk's launch once, in this thread (the first also compiles and loads the module)
-        parts = chunks(int(dim), threads, min_chunk)
-        cmds = [DirectLaunch(wp.launch(kernel, dim=hi - lo, inputs=_args(inputs, lo, c), outputs=_args(outputs, lo, c),
-                                       device=dev, record_cmd=True, **kw)) for c, (lo, hi) in enumerate(parts)]
+    cmd = store.get(key)
+    if cmd is None:
         if len(store) >= MAX_RECORDED:
             store.clear()
-        store[key] = cmds
-    if len(cmds) == 1:
-        cmds[0].launch()
-        return
-    partials = [v for v in list(inputs) + list(outputs) if isinstance(v, Partial)]
-    for v in partials:
-        for c in range(1, len(cmds)):
-            _identity(_scratch_for(v.array, c), v.op)
-    pool = _executor(max(1, threads - 1))
-    futures = [pool.submit(cmd.launch) for cmd in cmds[1:]]
-    err: BaseException | None = None
-    try:
-        cmds[0].launch()
-    except BaseException as exc:  # join the others before raising
-        err = exc
-    for f in futures:
+        cmd = store[key] = ChunkedLaunch(kernel, dim, inputs, outputs, dev, threads, min_chunk, block_dim)
+    cmd.launch()
+
+
+class ChunkedLaunch:
+    """One kernel launch split in chunks, recorded once (CPU): ``launch()`` runs the chunks
+    concurrently on the pool and folds the :class:`Partial` outputs (see :func:`launch`).
+
+    The chunks' launches are recorded in the calling thread (the first also compiles and loads
+    the module, so no two threads race to); the arguments are read in place at every call."""
+
+    def __init__(self, kernel: Any, dim: int, inputs: Sequence, outputs: Sequence, device: Any, threads: int,
+                 min_chunk: int = MIN_CHUNK, block_dim: int | None = None) -> None:
+        dev = wp.get_device(device)
+        kw = {} if block_dim is None else {"block_dim": block_dim}
+        self.threads = threads
+        parts = chunks(int(dim), threads, min_chunk)
+        self.cmds = [DirectLaunch(wp.launch(kernel, dim=hi - lo, inputs=_args(inputs, lo, c), outputs=_args(outputs, lo, c),
+                                            device=dev, record_cmd=True, **kw)) for c, (lo, hi) in enumerate(parts)]
+        self.partials = [(v.array, [_scratch_for(v.array, c) for c in range(1, len(parts))], v.op)
+                         for v in list(inputs) + list(outputs) if isinstance(v, Partial)]
+
+    def launch(self) -> None:
+        cmds = self.cmds
+        if len(cmds) == 1:
+            cmds[0].launch()
+            return
+        for _, scratch, op in self.partials:
+            for a in scratch:
+                _identity(a, op)
+        pool = _executor(max(1, self.threads - 1))
+        futures = [pool.submit(cmd.launch) for cmd in cmds[1:]]
+        err: BaseException | None = None
         try:
-            f.result()
-        except BaseException as exc:
-            err = err or exc
-    if err is not None:
-        raise err
-    for v in partials:
-        dst = v.array.numpy()
-        for c in range(1, len(cmds)):
-            _fold(dst, _scratch_for(v.array, c).numpy(), v.op)
+            cmds[0].launch()
+        except BaseException as exc:  # join the others before raising
+            err = exc
+        for f in futures:
+            try:
+                f.result()
+            except BaseException as exc:
+                err = err or exc
+        if err is not None:
+            raise err
+        for dst, scratch, op in self.partials:
+            d = dst.numpy()
+            for a in scratch:  # in chunk order: deterministic for a given thread count
+                _fold(d, a.numpy(), op)
 
 
 def sort_pairs(keys: wp.array, values: wp.array, n: int, threads: int = 1) -> None:

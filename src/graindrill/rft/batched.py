@@ -10,6 +10,10 @@ laid out by body in batches of 16 (a body's last batch padded with zero-area ele
 kernel thread per body range; each thread accumulates its sums lane-wise and reduces them
 once at its end. Values agree with the per-element kernel to float32 rounding (the sums are
 taken in another order; tests/test_rft_implicit.py).
+
+With ``threads > 1`` the body ranges are split over CPU threads (:mod:`graindrill.parallel`):
+each thread's per-body sums go to its own copy of the outputs, folded in thread order, so
+the wrench differs from one thread's in float32 rounding only (deterministic for a count).
 """
 
 from typing import Any
@@ -17,7 +21,8 @@ from typing import Any
 import numpy as np
 import warp as wp
 
-from graindrill.rft.correction import DirectLaunch
+from graindrill import parallel
+from graindrill.parallel import OFFSET, Partial
 from graindrill.rft.stress import alphas_lanes
 
 #: elements per batch (vector lanes)
@@ -156,7 +161,7 @@ def block_of(acc: wp.array2d(dtype=vec16), i: int, k: int, sign: float) -> wp.ma
 
 
 @wp.kernel
-def batched_wrench_kernel(geom: wp.array2d(dtype=vec16), ranges: wp.array(dtype=wp.vec3i), xpos: wp.array(dtype=wp.vec3d),
+def batched_wrench_kernel(offset: int, geom: wp.array2d(dtype=vec16), ranges: wp.array(dtype=wp.vec3i), xpos: wp.array(dtype=wp.vec3d),
                           rot: wp.array(dtype=wp.mat33d), cvel: wp.array(dtype=wp.spatial_vectord), vref: wp.array(dtype=wp.vec3d),
                           ref: wp.array(dtype=wp.int32), com: wp.array(dtype=wp.vec3d), surface: float, zeta: float, lam: float,
                           v_eps: float, lead: float, lift: float, shear: float, fd_step: float, acc: wp.array2d(dtype=vec16),
@@ -169,7 +174,7 @@ def batched_wrench_kernel(geom: wp.array2d(dtype=vec16), ranges: wp.array(dtype=
     about ``com[body]`` (N m), its loaded area (m^2) and its blocks ``K, -K S, S K, -S K S`` (``K``
     the secant over ``fd_step`` m/s of ``df/dv``, N s/m) to its body's ``force``, ``torque``,
     ``wetted`` and ``blocks`` (``acc``: the threads' lane sums, (threads, :data:`N_SUMS`))."""
-    i = wp.tid()
+    i = wp.tid() + offset
     rg = ranges[i]
     b = rg[2]
     R = wp.mat33(rot[b])
@@ -314,16 +319,19 @@ class BatchedLaunch:
     stress parameters (SI) and the outputs ``force``, ``torque``, ``wetted``, ``blocks``."""
 
     def __init__(self, el: Any, device: str, dev_in: list, ref: wp.array, surface: float, zeta: float, lam: float,
-                 v_eps: float, lead: float, lift: float, shear: float, fd_step: float, outputs: tuple) -> None:
-        geom, ranges = batch_layout(el.centroid, el.normal, el.area, el.body)
+                 v_eps: float, lead: float, lift: float, shear: float, fd_step: float, outputs: tuple, threads: int = 1) -> None:
+        # threads: shorter ranges (16 batches, not 64) so that the bodies' ranges balance over the threads
+        geom, ranges = batch_layout(el.centroid, el.normal, el.area, el.body, 64 if threads <= 1 else 16)
         self.geom = wp.array(geom, dtype=vec16, device=device)
         self.ranges = wp.array(ranges, dtype=wp.vec3i, device=device)
         self.acc = wp.zeros((len(ranges), N_SUMS), dtype=vec16, device=device)
         xpos, xmat, cvel, sub, com = dev_in
-        self.cmd = wp.launch(batched_wrench_kernel, dim=len(ranges), device=device, record_cmd=True,
-                             inputs=[self.geom, self.ranges, xpos, xmat, cvel, sub, ref, com, float(surface), float(zeta), float(lam),
-                                     float(v_eps), float(lead), float(lift), float(shear), float(fd_step), self.acc, *outputs])
-        self.direct = DirectLaunch(self.cmd)
+        self.direct = parallel.ChunkedLaunch(
+            batched_wrench_kernel, len(ranges), device=device, threads=threads, min_chunk=1,
+            inputs=[OFFSET, self.geom, self.ranges, xpos, xmat, cvel, sub, ref, com, float(surface), float(zeta), float(lam),
+                    float(v_eps), float(lead), float(lift), float(shear), float(fd_step), self.acc],
+            outputs=[Partial(a) for a in outputs])
+        self.cmd = self.direct.cmds[0].cmd
 
     def launch(self) -> None:
         self.direct.launch()

@@ -41,6 +41,7 @@ from graindrill.errors import InputError
 from graindrill.fields import build, param
 from graindrill.kinematics import grain_wrench_columns
 from graindrill.machine.params import ROTOR_NAMES
+from graindrill.parallel import resolve_threads
 from graindrill.paths import scenes_dir
 from graindrill.rft.batched import BatchedLaunch
 from graindrill.rft.correction import DirectLaunch
@@ -145,7 +146,7 @@ class RftWrench:
     def __init__(self, el: Elements, nbody: int, device: str, surface: float, zeta: float, lam: float,
                  v_eps: float, lead: float, lift: float = 1.0, root: np.ndarray | None = None, shear: float = 0.0,
                  hinge: np.ndarray | None = None, mode: int = MODE_EXPLICIT, jacobian_speed: float = math.inf,
-                 sources: dict[str, np.ndarray] | None = None) -> None:
+                 sources: dict[str, np.ndarray] | None = None, threads: int = 1) -> None:
         z = dict(device=device)
         self.cpu = wp.get_device(device).is_cpu
         self.n = len(el.area)
@@ -210,7 +211,8 @@ class RftWrench:
         self.batched = None
         if self.cpu and mode == MODE_FULL and math.isinf(jacobian_speed):
             self.batched = BatchedLaunch(el, device, self.dev_in, self.ref, surface, zeta, lam, v_eps, lead, lift, shear,
-                                         FD_STEP * float(v_eps), (self.force, self.torque, self.wetted, self.outputs[6]))
+                                         FD_STEP * float(v_eps), (self.force, self.torque, self.wetted, self.outputs[6]),
+                                         threads=threads)
             self.cmds[0] = self.batched
             self.slow.fill_(1)
         # called through their entry points with the argument blocks built once (graindrill.rft.correction)
@@ -301,7 +303,8 @@ class RftGrainEffect(Effect):
         self.kernel = RftWrench(el, m.nbody, scene.physics.device, cfg.surface, self.zeta, self.lam, cfg.v_eps, cfg.lead_width,
                                  self.lift, m.body_rootid, shear_per_depth(cfg), hinge_axes(m), self.mode,
                                  jacobian_speed(cfg) if self.mode == MODE_FULL else math.inf,
-                                 sources=dict(xpos=d.xpos, xmat=d.xmat, cvel=d.cvel, subtree_com=d.subtree_com, xipos=d.xipos))
+                                 sources=dict(xpos=d.xpos, xmat=d.xmat, cvel=d.cvel, subtree_com=d.subtree_com, xipos=d.xipos),
+                                 threads=resolve_threads(scene.physics.threads))
         self.full_step = FullImplicitStep(m, np.unique(el.body), d) if self.mode == MODE_FULL else None
         self.kernel.multirate = self.mode == MODE_FULL and cfg.fast_every > 1
         self.base_damping = m.dof_damping.copy()
