@@ -196,3 +196,34 @@ def test_scene_key_and_cli_flag(capsys):
             load_scene("default", ["physics.threads=" + bad])
     assert main(["run", "--threads", "0", "--quiet"]) == 2
     assert "physics.threads" in capsys.readouterr().err
+
+
+def test_rft_batched_wrench_threaded(monkeypatch):
+    """The 16-lane RFT kernel over 3 threads (forced below its element threshold): wrench and
+    Jacobian blocks within float32 rounding of one thread's, the same bits on a repeat."""
+    from graindrill.rft import batched
+    from graindrill.rft.effect import Elements, RftWrench
+    from graindrill.rft.wrench import MODE_FULL
+
+    monkeypatch.setattr(batched, "MIN_ELEMENTS_PER_THREAD", 1)
+    rng = np.random.default_rng(7)
+    n = 6000
+    normal = rng.normal(size=(n, 3))
+    normal /= np.linalg.norm(normal, axis=1, keepdims=True)
+    body = np.sort(rng.integers(1, 4, n)).astype(np.int32)
+    el = Elements(rng.uniform(-0.1, 0.1, (n, 3)), normal, rng.uniform(1e-5, 1e-4, n), body)
+    xpos = np.array([[0, 0, 0], [0.0, 0.0, 0.7], [0.05, 0.0, 0.75], [0.0, 0.05, 0.8]])
+    vel = np.array([[0, 0, 0], [0.0, 0.0, -0.01], [0.02, 0.0, -0.01], [0.0, 0.0, 0.3]])
+    omega = np.array([[0, 0, 0], [0.0, 0.0, 2.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    out = []
+    for threads in (1, 3, 3):
+        k = RftWrench(el, 4, "cpu", 1.0, 2.0e5, 0.0, 0.02, 0.1, mode=MODE_FULL, threads=threads)
+        assert k.batched.threads == threads
+        w, area = k.compute(xpos, np.tile(np.eye(3), (4, 1, 1)), vel, omega, xpos)
+        out.append((w.copy(), area.copy(), np.array(k.jacobian_blocks()).copy()))
+    (w1, a1, b1), (w3, a3, b3), (w3b, a3b, b3b) = out
+    assert np.abs(w1[1:, 2]).min() > 1.0  # every body loaded
+    assert np.array_equal(w3, w3b) and np.array_equal(a3, a3b) and np.array_equal(b3, b3b)
+    np.testing.assert_allclose(w3, w1, rtol=2e-5, atol=1e-6 * np.abs(w1).max())
+    np.testing.assert_allclose(a3, a1, rtol=2e-5)
+    np.testing.assert_allclose(b3, b1, rtol=2e-5, atol=1e-6 * np.abs(b1).max())

@@ -37,6 +37,9 @@ wp.set_module_options({"cpu_compiler_flags": "-march=native -mprefer-vector-widt
 vec16 = wp.types.vector(length=16, dtype=float)
 #: lane sums per thread: force (3), moment (3), wetted area (1), the four 3x3 blocks (row-major)
 N_SUMS = 43
+#: elements per CPU thread below which the kernel runs on one (the pool's hand-off, ~80 us with the fold of
+#: the per-thread outputs, outweighs the gain: the machine's 3248 elements take ~60-200 us on one core)
+MIN_ELEMENTS_PER_THREAD = 8192
 
 
 @wp.func
@@ -320,8 +323,10 @@ class BatchedLaunch:
 
     def __init__(self, el: Any, device: str, dev_in: list, ref: wp.array, surface: float, zeta: float, lam: float,
                  v_eps: float, lead: float, lift: float, shear: float, fd_step: float, outputs: tuple, threads: int = 1) -> None:
+        threads = max(1, min(threads, len(el.area) // MIN_ELEMENTS_PER_THREAD))
         # threads: shorter ranges (16 batches, not 64) so that the bodies' ranges balance over the threads
         geom, ranges = batch_layout(el.centroid, el.normal, el.area, el.body, 64 if threads <= 1 else 16)
+        self.threads = threads
         self.geom = wp.array(geom, dtype=vec16, device=device)
         self.ranges = wp.array(ranges, dtype=wp.vec3i, device=device)
         self.acc = wp.zeros((len(ranges), N_SUMS), dtype=vec16, device=device)
