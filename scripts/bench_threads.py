@@ -4,7 +4,7 @@
 
 Each thread count builds the scene afresh (bed from the cache) and runs it to ``duration``
 through :meth:`Simulation.run` (outputs and guards included, as ``graindrill run`` does); the
-set-up (bed, meshes, model) is timed apart. The default scene's drive starts at 0.27 s, so
+set-up (bed, meshes, model) is timed apart; an untimed short run first compiles the kernels. The default scene's drive starts at 0.27 s, so
 ``duration=0.5`` includes 0.23 s of drilling. Runs alternate in the order given, repeated
 ``--repeat`` times; the table shows each count's fastest run and its speed-up over the first count.
 """
@@ -29,9 +29,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", action="append", default=[])
     ap.add_argument("--threads", default="1,2", help="comma-separated thread counts")
     ap.add_argument("--repeat", type=int, default=1)
+    ap.add_argument("--warmup-steps", type=int, default=20, help="MuJoCo steps of an untimed run first (kernel compilation)")
     ap.add_argument("--json", default=None)
     args = ap.parse_args(argv)
     counts = [int(t) for t in args.threads.split(",")]
+    warm = Simulation(load_scene(args.scene, [*args.set, f"physics.threads={counts[-1]}"]))
+    for _ in range(args.warmup_steps):  # compile and load every kernel outside the timing
+        warm.step()
+    del warm
     runs: list[dict] = []
     for rep in range(args.repeat):
         for t in counts:

@@ -74,7 +74,7 @@ class Physics:
     floor: bool = param(False, doc="add a rigid floor plane at z = 0 (rigid-only scenes)")
     model: str = param("", doc="MJCF file used instead of building the machine from [machine] (must keep the detector's names)")
     gravity: tuple[float, float, float] = param((0.0, 0.0, -9.8), unit="m/s2", lo=-100.0, hi=100.0, doc="gravity, world frame")
-    threads: int | None = param(None, lo=1, hi=256, doc="CPU threads the grain kernels are split over (unset: all cores this "
+    threads: int | None = param(None, lo=1, hi=256, doc="CPU threads the grain kernels (DEM and RFT) are split over (unset: all cores this "
                                                         "process may use, os.sched_getaffinity); ignored on CUDA")
 
 
