@@ -43,3 +43,16 @@ def test_bench_rebuild_ab_mode(tmp_path):
                      "--json", str(out)]) == 0
     data = json.loads(out.read_text())
     assert data["lists_identical"] is True and data["overflow"] > 0 and data["max_needed"] > 3
+
+
+def test_bench_grain_threads_mode(tmp_path):
+    """--threads times each count on one settled bed and reports the speed-up over the first."""
+    spec = importlib.util.spec_from_file_location("bench_grain", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    out = tmp_path / "bench.json"
+    assert mod.main(["--test", "--threads", "1,2", "--repeat", "2", "--json", str(out)]) == 0
+    rows = json.loads(out.read_text())["results"]
+    assert [r["variant"]["threads"] for r in rows] == [1, 2]
+    assert rows[0]["speedup_vs_first"] == 1.0 and rows[1]["speedup_vs_first"] > 0
+    assert rows[1]["mean_contacts"] > 2.0

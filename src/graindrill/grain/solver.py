@@ -11,6 +11,12 @@ step. Per step (kernel launches, no host reads on the graph-captured path):
    all its own pair forces, no atomics, bit-exactly antisymmetric), its walls, the external
    accumulators and gravity, then integrates with :func:`integrate_sphere` (semi-implicit
    Euler) into ``state_out`` and flags a rebuild if it moved more than half the skin.
+
+On the CPU every per-particle kernel (the step, the rebuild's, the providers') is split over
+``Config.threads`` cores by :mod:`graindrill.parallel`; the kernels take an ``offset`` first
+(0 on CUDA, where each is one plain ``wp.launch`` and graph capture is unchanged). The grain
+state, lists and order are bitwise the same for any thread count (each thread writes only its
+own particles); only atomically summed outputs (body wrenches, guard sums) change in rounding.
 """
 
 import dataclasses
