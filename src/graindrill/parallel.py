@@ -5,10 +5,14 @@ on disjoint sub-ranges from several Python threads runs in parallel. Warp has no
 offset, so every kernel launched through :func:`launch` takes an ``offset: int`` argument
 (passed as the :data:`OFFSET` placeholder) and starts with ``i = wp.tid() + offset``.
 
-:func:`launch` does one plain ``wp.launch`` with offset 0 on CUDA (graph capture unchanged),
-with one thread, or for a small range; on the CPU it otherwise splits ``[0, dim)`` into
-``threads`` contiguous chunks, launches them concurrently from a persistent thread pool
-(the caller runs the first chunk) and joins before returning.
+:func:`launch` does one plain ``wp.launch`` with offset 0 on CUDA (graph capture unchanged).
+On the CPU it splits ``[0, dim)`` into ``threads`` contiguous chunks (one for one thread or a
+small range), records each chunk's launch once per argument set (:class:`ChunkedLaunch`,
+called through the kernel's entry point, :class:`DirectLaunch`), runs them concurrently on a
+persistent thread pool (the caller runs the first chunk) and joins before returning.
+:func:`sort_pairs` is the neighbour sort's counterpart (numpy's stable sort of the chunks,
+merged). The split is chosen by the caller: ``DemSolver.Config.threads`` (scene key
+``physics.threads``); see docs/performance.md.
 
 Warp's CPU atomics are plain read-modify-writes (``native/builtin.h``: ``T old = buf[0];
 buf[0] += value;``), not safe across concurrent launches. An output a kernel accumulates
