@@ -145,11 +145,11 @@ def _fold(dst: np.ndarray, src: np.ndarray, ops: tuple[str, ...]) -> None:
         dst[r] = _FOLD[op](dst[r], src[r])
 
 
-def _identity(h: np.ndarray, ops: tuple[str, ...]) -> None:
-    """Fill ``h`` (a scratch copy's host view) with the identity of its entries' operations."""
+def _identity(a: wp.array, ops: tuple[str, ...]) -> None:
     if ops == ("add",):
-        h.fill(0)
+        a.zero_()
         return
+    h = a.numpy()
     info = np.iinfo(h.dtype) if np.issubdtype(h.dtype, np.integer) else np.finfo(h.dtype)
     for op in set(ops):
         h[_rows(h, ops, op)] = {"add": 0, "max": info.min, "min": info.max}[op]
@@ -227,7 +227,6 @@ def launch(
     block_dim: int | None = None,
     min_chunk: int = MIN_CHUNK,
     cache: dict | None = None,
-    split: int = 1,
 ) -> None:
     """``wp.launch(kernel, dim, inputs, outputs)`` over ``threads`` CPU cores (see the module doc).
 
@@ -244,14 +243,14 @@ def launch(
     if dev.is_cuda:  # one plain launch (CUDA graph capture sees exactly this)
         wp.launch(kernel, dim=dim, inputs=_args(inputs, 0, 0), outputs=_args(outputs, 0, 0), device=dev, **kw)
         return
-    key = (id(kernel), str(dev), int(dim), threads, split, min_chunk if min_chunk_override is None else min_chunk_override,
+    key = (id(kernel), str(dev), int(dim), threads, min_chunk if min_chunk_override is None else min_chunk_override,
            tuple(_key_of(v) for v in inputs), tuple(_key_of(v) for v in outputs))
     store = _recorded if cache is None else cache
     cmd = store.get(key)
     if cmd is None:
         if len(store) >= MAX_RECORDED:
             store.clear()
-        cmd = store[key] = ChunkedLaunch(kernel, dim, inputs, outputs, dev, threads, min_chunk, block_dim, split)
+        cmd = store[key] = ChunkedLaunch(kernel, dim, inputs, outputs, dev, threads, min_chunk, block_dim)
     cmd.launch()
 
 
@@ -263,16 +262,14 @@ class ChunkedLaunch:
     the module, so no two threads race to); the arguments are read in place at every call."""
 
     def __init__(self, kernel: Any, dim: int, inputs: Sequence, outputs: Sequence, device: Any, threads: int,
-                 min_chunk: int = MIN_CHUNK, block_dim: int | None = None, split: int = 1) -> None:
+                 min_chunk: int = MIN_CHUNK, block_dim: int | None = None) -> None:
         dev = wp.get_device(device)
         kw = {} if block_dim is None else {"block_dim": block_dim}
         self.threads = threads
-        # split > 1: that many chunks per thread, taken by the threads as they come free (balances
-        # kernels whose work is bunched in index order, e.g. the grain near the machine)
-        parts = chunks(int(dim), threads * split, min_chunk) if threads > 1 else [(0, int(dim))]
+        parts = chunks(int(dim), threads, min_chunk)
         self.cmds = [DirectLaunch(wp.launch(kernel, dim=hi - lo, inputs=_args(inputs, lo, c), outputs=_args(outputs, lo, c),
                                             device=dev, record_cmd=True, **kw)) for c, (lo, hi) in enumerate(parts)]
-        self.partials = [(v.array.numpy(), [_scratch_for(v.array, c).numpy() for c in range(1, len(parts))], v.op)
+        self.partials = [(v.array, [_scratch_for(v.array, c) for c in range(1, len(parts))], v.op)
                          for v in list(inputs) + list(outputs) if isinstance(v, Partial)]
 
     def launch(self) -> None:
@@ -283,18 +280,11 @@ class ChunkedLaunch:
         for _, scratch, op in self.partials:
             for a in scratch:
                 _identity(a, op)
-        todo = iter(range(1, len(cmds)))  # chunks 1.. taken in turn by whichever thread is free (next() holds the GIL)
-
-        def run() -> None:
-            for c in todo:
-                cmds[c].launch()
-
         pool = _executor(max(1, self.threads - 1))
-        futures = [pool.submit(run) for _ in range(min(self.threads, len(cmds)) - 1)]
+        futures = [pool.submit(cmd.launch) for cmd in cmds[1:]]
         err: BaseException | None = None
         try:
             cmds[0].launch()
-            run()
         except BaseException as exc:  # join the others before raising
             err = exc
         for f in futures:
@@ -305,8 +295,9 @@ class ChunkedLaunch:
         if err is not None:
             raise err
         for dst, scratch, op in self.partials:
-            for a in scratch:  # in chunk order, whichever thread ran them: deterministic for a given thread count
-                _fold(dst, a, op)
+            d = dst.numpy()
+            for a in scratch:  # in chunk order: deterministic for a given thread count
+                _fold(d, a.numpy(), op)
 
 
 def sort_pairs(keys: wp.array, values: wp.array, n: int, threads: int = 1) -> None:

@@ -186,9 +186,7 @@ class MachineContact:
         """Accumulate grain-machine forces into the state's external force arrays."""
         if state.n == 0:
             return
-        # split=4: the contacts bunch where the machine is (contiguous in the cell order), so the
-        # threads take 4 chunks each as they come free (measured: 1.55 -> see docs/performance.md)
-        solver.launch(self.k.machine_contact, state.n, min_chunk=256, split=4, inputs=[
+        solver.launch(self.k.machine_contact, state.n, min_chunk=512, inputs=[
             OFFSET, state.x, state.v, state.w, state.radius, state.mass, state.material, state.pid, self.world_of_pid, self.nworld,
             solver.pairs, solver.table.n,
             self.part_mesh, self.part_mat, self.part_lo, self.part_hi, self.part_band, self.part_local,

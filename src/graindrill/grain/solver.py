@@ -393,10 +393,10 @@ class DemSolver:
         )  # fmt: skip
 
     def launch(self, kernel: Any, dim: int, inputs: Sequence = (), outputs: Sequence = (), block_dim: int | None = None,
-               min_chunk: int = parallel.MIN_CHUNK, split: int = 1) -> None:
+               min_chunk: int = parallel.MIN_CHUNK) -> None:
         """:func:`graindrill.parallel.launch` on this solver's device and threads (kernels take ``OFFSET`` first)."""
         parallel.launch(kernel, dim, inputs, outputs, device=self.device, threads=self.threads, block_dim=block_dim,
-                        min_chunk=min_chunk, cache=self._launches, split=split)
+                        min_chunk=min_chunk, cache=self._launches)
 
     def simulate(self, a: GrainState, b: GrainState, n_steps: int, dt: float | None = None, graph: bool | None = None) -> GrainState:
         """Step ``a -> b -> a ...`` ``n_steps`` times; return the state holding the result.
