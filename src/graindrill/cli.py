@@ -23,6 +23,8 @@ def _run(args: argparse.Namespace) -> int:
     sets = list(args.set or [])
     if args.rrd:  # --rrd FILE: the recording effect on, writing FILE
         sets += ["effects.recording=true", "recording.file=" + json.dumps(str(args.rrd))]
+    if args.threads is not None:  # --threads N: physics.threads (checked with the scene's other keys)
+        sets += ["physics.threads=" + args.threads]
     scene = load_scene(args.scene, sets)
     from graindrill.effects import check_available
 
@@ -168,6 +170,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--quiet", action="store_true", help="no progress bar (default: shown)")
     run.add_argument("--rrd", default=None, metavar="FILE",
                      help="also write a Rerun recording to FILE (turns effects.recording on; default: no recording)")
+    run.add_argument("--threads", default=None, metavar="N", help="CPU threads for the grain kernels (sets physics.threads; "
+                     "default: all cores)")
     run.set_defaults(func=_run)
     view = sub.add_parser("view", help="open a Rerun recording (.rrd) in the viewer, or say how to",
                           description="open a Rerun recording (.rrd) in the viewer, or say how to")
