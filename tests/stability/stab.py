@@ -85,7 +85,7 @@ def grain_energy(solver: Any, state: Any) -> dict[str, float]:
     idx = wp.array(np.array([0, gk.NO_INDEX, 0, gk.NO_INDEX, 0, gk.NO_INDEX], dtype=np.int32), dtype=wp.int32, device=solver.device)
     nl, v3 = solver.nl, k.vec3
     wp.launch(k.grain_reduce, dim=solver.n, device=solver.device, inputs=[
-        state.x, state.v, state.w, state.radius, state.mass, state.inertia, state.material, solver.pairs, solver.table.n,
+        0, state.x, state.v, state.w, state.radius, state.mass, state.inertia, state.material, solver.pairs, solver.table.n,
         nl.count, nl.nbr, nl.mask, nl.spring, solver.wall_kind, solver.n_walls, solver.wall_p, solver.wall_mat,
         solver.wall_mask, solver.wall_spring, v3(*[float(c) for c in solver.gravity]), v3(-1e9, -1e9, -1e9), v3(1e9, 1e9, 1e9),
         solver.scalar(1e9), 0, wp.zeros(1, dtype=solver.scalar, device=solver.device),
