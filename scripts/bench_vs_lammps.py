@@ -17,8 +17,11 @@ The same positions then start every timed run, with no tangential history, in:
 
 Same dt (0.2 Rayleigh times), skin (0.1 diameters, rebuild when a particle moved half of it),
 gravity and step count. Each configuration is timed ``--repeats`` times, interleaved; the table
-gives medians in particle-steps/s and ratios from this one run. Without LAMMPS it says so
-and times graindrill only (exit 0).
+gives medians in particle-steps/s and ratios from this one run. Each repeat also records
+``cpu_per_wall`` (CPU seconds of the timed process and its threads or ranks over wall seconds:
+about 1 per thread or rank when nothing else competes for the cores; LAMMPS' includes its
+set-up and ``mpiexec``) and the 1-minute load average, so a run disturbed by a process that
+ignores the lock shows. Without LAMMPS it says so and times graindrill only (exit 0).
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import json
 import os
 import platform
 import re
+import resource
 import statistics
 import subprocess
 import sys
@@ -112,12 +116,13 @@ def time_graindrill(x, r, box, steps: int, threads: int | None, args) -> dict:
         a = sol.simulate(a, b, 2)  # compile / first rebuild outside the timing (even: the result is in a)
     st0 = sol.stats()
     with cpu_lock(args.lock, True):
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         sol.simulate(a, b, steps)
-        sec = time.perf_counter() - t1
+        sec, cpu = time.perf_counter() - t1, time.process_time() - c1
+        load = os.getloadavg()[0]
     st = sol.stats()
     return {"seconds": sec, "rate": len(x) * steps / sec, "contacts": st["mean_contacts"],
-            "rebuilds": st["rebuilds"] - st0["rebuilds"], "dt": sol.dt}
+            "rebuilds": st["rebuilds"] - st0["rebuilds"], "dt": sol.dt, "cpu_per_wall": cpu / sec, "loadavg_1min": load}
 
 
 def write_lammps_inputs(folder: Path, x, r, box, dt: float, skin: float, steps: int) -> Path:
@@ -154,15 +159,22 @@ def time_lammps(inp: Path, ranks: int, status: dict, args) -> dict:
     if ranks > 1:
         cmd = [status["mpiexec"], "-n", str(ranks)] + cmd
     with cpu_lock(args.lock, True):
+        r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        t0 = time.perf_counter()
         p = subprocess.run(cmd, capture_output=True, text=True, env=lg.lammps_env(), timeout=3600)
+        wall = time.perf_counter() - t0
+        r1 = resource.getrusage(resource.RUSAGE_CHILDREN)
+        load = os.getloadavg()[0]
     if p.returncode:
         raise RuntimeError(f"LAMMPS failed ({' '.join(cmd)}):\n{p.stdout[-3000:]}\n{p.stderr[-3000:]}")
     loops = re.findall(r"Loop time of ([\d.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms", p.stdout)
     sec, procs, steps, atoms = loops[-1]
     rows = re.findall(r"^\s*(\d+)\s+(\d+)\s+([\d.eE+-]+)\s*$", p.stdout, re.M)
     nb = re.findall(r"Neighbor list builds = (\d+)", p.stdout)
+    cpu = (r1.ru_utime - r0.ru_utime) + (r1.ru_stime - r0.ru_stime)  # whole process (set-up included), all ranks
     return {"seconds": float(sec), "rate": int(atoms) * int(steps) / float(sec), "contacts": float(rows[-1][2]),
-            "atoms": int(atoms), "procs": int(procs), "rebuilds": int(nb[-1]) if nb else None}
+            "atoms": int(atoms), "procs": int(procs), "rebuilds": int(nb[-1]) if nb else None,
+            "cpu_per_wall": cpu / wall, "loadavg_1min": load}
 
 
 def machine() -> dict:
@@ -231,7 +243,8 @@ def main(argv: list[str] | None = None) -> int:
                     else:
                         row = time_lammps(inp, k, status, args)
                     runs.setdefault(name, []).append(row)
-                    print(f"  n {n} repeat {rep}: {name:22s} {row['rate']:.3e} p-steps/s, contacts {row['contacts']:.2f}", flush=True)
+                    print(f"  n {n} repeat {rep}: {name:22s} {row['rate']:.3e} p-steps/s, contacts {row['contacts']:.2f}, "
+                          f"rebuilds {row['rebuilds']}, cpu/wall {row['cpu_per_wall']:.2f}, load {row['loadavg_1min']:.2f}", flush=True)
         base = statistics.median(v["rate"] for v in runs["LAMMPS 1 rank"]) if "LAMMPS 1 rank" in runs else None
         for name, rows in runs.items():
             med = statistics.median(v["rate"] for v in rows)
@@ -239,6 +252,7 @@ def main(argv: list[str] | None = None) -> int:
                 "n": n, "config": name, "steps": steps, "median_particle_steps_per_s": med,
                 "rates": [v["rate"] for v in rows], "contacts_per_particle": statistics.median(v["contacts"] for v in rows),
                 "rebuilds_during_timing": [v["rebuilds"] for v in rows], "vs_lammps_serial": med / base if base else None,
+                "cpu_per_wall": [v["cpu_per_wall"] for v in rows], "loadavg_1min": [v["loadavg_1min"] for v in rows],
                 "dt": info["dt"], "skin_m": info["skin_m"], "settle": info,
             })
     print()
