@@ -186,11 +186,38 @@ def machine() -> dict:
             "warp": wp.config.version}
 
 
+def print_table(results: list[dict]) -> None:
+    print()
+    print(f"{'n':>7} {'config':>22} {'steps':>6} {'contacts':>8} {'p-steps/s':>10} {'vs LAMMPS 1':>11} {'vs graindrill 1':>15}")
+    for row in results:
+        g1 = next(q for q in results if q["n"] == row["n"] and q["config"].startswith("graindrill 1 "))
+        vs = f"{row['vs_lammps_serial']:.3f}" if row["vs_lammps_serial"] else "-"
+        vs_g = row["median_particle_steps_per_s"] / g1["median_particle_steps_per_s"]
+        print(f"{row['n']:>7} {row['config']:>22} {row['steps']:>6} {row['contacts_per_particle']:>8.2f} "
+              f"{row['median_particle_steps_per_s']:>10.3e} {vs:>11} {vs_g:>15.3f}")
+    print("\nModel differences (graindrill vs LAMMPS):")
+    for d in MODEL_DIFFERENCES:
+        print(f"  - {d}")
+
+
+def write_json(args, mach: dict, status: dict, threads_field: bool, reps: list[int], results: list[dict]) -> None:
+    out = {
+        "machine": mach, "lammps": status, "threads_field": threads_field,
+        "threads_note": None if threads_field else "DemSolver.Config had no 'threads' field: graindrill ran on one thread only",
+        "repeats": reps, "spread": args.spread, "precision": {"graindrill": "float32", "lammps": "float64"},
+        "model_differences": MODEL_DIFFERENCES, "results": results,
+        "coefficients": {"pair": lg.pair_coeffs(SOYBEAN, SOYBEAN, SOYBEAN_SOYBEAN, wall=False),
+                         "wall": lg.pair_coeffs(SOYBEAN, STEEL, SOYBEAN_STEEL, wall=True)},
+    }
+    Path(args.json).parent.mkdir(parents=True, exist_ok=True)
+    Path(args.json).write_text(json.dumps(out, indent=2))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", default="10000,100000", help="comma-separated particle counts")
     ap.add_argument("--steps", type=int, default=0, help="timed steps (default: 5000 at 1e4, 2000 at 1e5)")
-    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--repeats", default="3", help="timed repeats per configuration: one count, or one per size")
     ap.add_argument("--settle-steps", type=int, default=400)
     ap.add_argument("--spread", type=float, default=0.0, help="diameter spread of the lattice bed (0: all 6 mm)")
     ap.add_argument("--skin", type=float, default=0.1, help="neighbour skin, fraction of the largest diameter")
@@ -208,8 +235,12 @@ def main(argv: list[str] | None = None) -> int:
         wp.config.log_level = 40
     wp.init()
     sizes = [int(float(v)) for v in args.sizes.split(",")]
+    reps = [int(v) for v in str(args.repeats).split(",")]
     if args.test:
-        sizes, args.steps, args.repeats, args.settle_steps = [300], 20, 1, 40
+        sizes, args.steps, reps, args.settle_steps = [300], 20, [1], 40
+    if len(reps) not in (1, len(sizes)):
+        raise SystemExit(f"--repeats: give one count or one per size ({len(sizes)})")
+    reps = reps * len(sizes) if len(reps) == 1 else reps
     status = {"available": False, "reason": "--no-lammps given"} if args.no_lammps else lg.lammps_status()
     use_lammps = bool(status.get("available") and status.get("lmp"))
     if not use_lammps:
@@ -227,14 +258,14 @@ def main(argv: list[str] | None = None) -> int:
     mach = machine()
     print(f"CPU: {mach['cpu']}, {mach['cores']} cores; warp {mach['warp']}; LAMMPS {status.get('version')}")
     results = []
-    for n in sizes:
+    for n, n_rep in zip(sizes, reps):
         steps = args.steps or STEPS.get(n, 2000)
         with cpu_lock(args.lock, False):
             x, r, box, info = settled_bed(n, args)
         runs: dict[str, list[dict]] = {}
         with tempfile.TemporaryDirectory() as tmp:
             inp = write_lammps_inputs(Path(tmp), x, r, box, info["dt"], info["skin_m"], steps) if use_lammps else None
-            for rep in range(args.repeats):
+            for rep in range(n_rep):
                 for engine, k in configs:
                     name = f"graindrill {k or 1} thread{'s' if (k or 1) > 1 else ''}" if engine == "graindrill" else \
                         f"LAMMPS {k} rank{'s' if k > 1 else ''}"
@@ -255,28 +286,9 @@ def main(argv: list[str] | None = None) -> int:
                 "cpu_per_wall": [v["cpu_per_wall"] for v in rows], "loadavg_1min": [v["loadavg_1min"] for v in rows],
                 "dt": info["dt"], "skin_m": info["skin_m"], "settle": info,
             })
-    print()
-    print(f"{'n':>7} {'config':>22} {'steps':>6} {'contacts':>8} {'p-steps/s':>10} {'vs LAMMPS 1':>11} {'vs graindrill 1':>15}")
-    for row in results:
-        g1 = next(q for q in results if q["n"] == row["n"] and q["config"].startswith("graindrill 1 "))
-        vs = f"{row['vs_lammps_serial']:.3f}" if row["vs_lammps_serial"] else "-"
-        vs_g = row["median_particle_steps_per_s"] / g1["median_particle_steps_per_s"]
-        print(f"{row['n']:>7} {row['config']:>22} {row['steps']:>6} {row['contacts_per_particle']:>8.2f} "
-              f"{row['median_particle_steps_per_s']:>10.3e} {vs:>11} {vs_g:>15.3f}")
-    print("\nModel differences (graindrill vs LAMMPS):")
-    for d in MODEL_DIFFERENCES:
-        print(f"  - {d}")
-    if args.json:
-        out = {
-            "machine": mach, "lammps": status, "threads_field": threads_field,
-            "threads_note": None if threads_field else "DemSolver.Config had no 'threads' field: graindrill ran on one thread only",
-            "repeats": args.repeats, "spread": args.spread, "precision": {"graindrill": "float32", "lammps": "float64"},
-            "model_differences": MODEL_DIFFERENCES, "results": results,
-            "coefficients": {"pair": lg.pair_coeffs(SOYBEAN, SOYBEAN, SOYBEAN_SOYBEAN, wall=False),
-                             "wall": lg.pair_coeffs(SOYBEAN, STEEL, SOYBEAN_STEEL, wall=True)},
-        }
-        Path(args.json).parent.mkdir(parents=True, exist_ok=True)
-        Path(args.json).write_text(json.dumps(out, indent=2))
+        if args.json:
+            write_json(args, mach, status, threads_field, reps, results)
+    print_table(results)
     return 0
 
 
