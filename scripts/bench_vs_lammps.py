@@ -200,6 +200,18 @@ def print_table(results: list[dict]) -> None:
         print(f"  - {d}")
 
 
+def markdown_table(data: dict) -> str:
+    """The docs table (docs/lammps.md) of a JSON written by this script."""
+    lines = ["| n | configuration | steps | contacts / particle | particle-steps/s (median) | repeats | vs LAMMPS serial | CPU / wall |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    for r in data["results"]:
+        vs = f"{r['vs_lammps_serial']:.2f}" if r["vs_lammps_serial"] else "-"
+        cpu = ", ".join(f"{c:.2f}" for c in r["cpu_per_wall"])
+        lines.append(f"| {r['n']:,} | {r['config']} | {r['steps']} | {r['contacts_per_particle']:.2f} | "
+                     f"{r['median_particle_steps_per_s']:.3g} | {len(r['rates'])} | {vs} | {cpu} |")
+    return "\n".join(lines)
+
+
 def write_json(args, mach: dict, status: dict, threads_field: bool, reps: list[int], results: list[dict]) -> None:
     out = {
         "machine": mach, "lammps": status, "threads_field": threads_field,
@@ -229,7 +241,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--no-lammps", action="store_true", help="time graindrill only, as if LAMMPS were absent")
     ap.add_argument("--json", default=None)
     ap.add_argument("--test", action="store_true", help="tiny fast run (for the test suite)")
+    ap.add_argument("--markdown", default=None, help="print the docs table of this JSON and exit")
     args = ap.parse_args(argv)
+    if args.markdown:
+        print(markdown_table(json.loads(Path(args.markdown).read_text())))
+        return 0
     args.lock = None if args.lock in ("", "none") else args.lock
     if hasattr(wp.config, "log_level"):
         wp.config.log_level = 40

@@ -75,3 +75,4 @@ def test_bench_vs_lammps_without_lammps(tmp_path):
     assert {r["config"].split()[0] for r in data["results"]} == {"graindrill"}
     assert all(r["median_particle_steps_per_s"] > 0 and r["vs_lammps_serial"] is None for r in data["results"])
     assert data["threads_field"] == bench.has_threads()
+    assert "| 300 | graindrill 1 thread | 20 |" in bench.markdown_table(data)
