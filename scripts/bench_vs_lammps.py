@@ -109,13 +109,13 @@ def time_graindrill(x, r, box, steps: int, threads: int | None, args) -> dict:
     """One timed run of ``steps`` from the settled positions (fresh solver, zero velocity)."""
     table = soybean_table()
     extra = {"threads": threads} if threads is not None else {}
-    with cpu_lock(args.lock, False):  # set-up and warm-up under the shared lock (never nest it with the exclusive one)
+    with cpu_lock(args.inner_lock, False):  # set-up and warm-up under the shared lock (never nest it with the exclusive one)
         s = GrainState.from_numpy(x, r, density=SOYBEAN.density, precision="float32", device="cpu")
         sol = DemSolver(DemSolver.Config(skin=args.skin, max_neighbors=args.max_neighbors, **extra), table, box, s)
         a, b = s, s.twin()
         a = sol.simulate(a, b, 2)  # compile / first rebuild outside the timing (even: the result is in a)
     st0 = sol.stats()
-    with cpu_lock(args.lock, True):
+    with cpu_lock(args.inner_lock, True):
         t1, c1 = time.perf_counter(), time.process_time()
         sol.simulate(a, b, steps)
         sec, cpu = time.perf_counter() - t1, time.process_time() - c1
@@ -158,7 +158,7 @@ def time_lammps(inp: Path, ranks: int, status: dict, args) -> dict:
     cmd = [status["lmp"], "-in", str(inp), "-log", "none", "-nocite"]
     if ranks > 1:
         cmd = [status["mpiexec"], "-n", str(ranks)] + cmd
-    with cpu_lock(args.lock, True):
+    with cpu_lock(args.inner_lock, True):
         r0 = resource.getrusage(resource.RUSAGE_CHILDREN)
         t0 = time.perf_counter()
         p = subprocess.run(cmd, capture_output=True, text=True, env=lg.lammps_env(), timeout=3600)
@@ -238,6 +238,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--threads", default="1,2", help="graindrill thread counts (used when Config has 'threads')")
     ap.add_argument("--ranks", default="1,2", help="LAMMPS MPI rank counts")
     ap.add_argument("--lock", default="/tmp/cpu.lock", help="flock file (exclusive around each timed run); 'none' to skip")
+    ap.add_argument("--hold", choices=("run", "repeat"), default="run",
+                    help="exclusive lock around each timed run, or around each repeat's runs together (fewer waits on a busy machine)")
     ap.add_argument("--no-lammps", action="store_true", help="time graindrill only, as if LAMMPS were absent")
     ap.add_argument("--json", default=None)
     ap.add_argument("--test", action="store_true", help="tiny fast run (for the test suite)")
@@ -247,6 +249,8 @@ def main(argv: list[str] | None = None) -> int:
         print(markdown_table(json.loads(Path(args.markdown).read_text())))
         return 0
     args.lock = None if args.lock in ("", "none") else args.lock
+    block_lock = args.lock if args.hold == "repeat" else None
+    args.inner_lock = None if args.hold == "repeat" else args.lock
     if hasattr(wp.config, "log_level"):
         wp.config.log_level = 40
     wp.init()
@@ -282,16 +286,17 @@ def main(argv: list[str] | None = None) -> int:
         with tempfile.TemporaryDirectory() as tmp:
             inp = write_lammps_inputs(Path(tmp), x, r, box, info["dt"], info["skin_m"], steps) if use_lammps else None
             for rep in range(n_rep):
-                for engine, k in configs:
-                    name = f"graindrill {k or 1} thread{'s' if (k or 1) > 1 else ''}" if engine == "graindrill" else \
-                        f"LAMMPS {k} rank{'s' if k > 1 else ''}"
-                    if engine == "graindrill":
-                        row = time_graindrill(x, r, box, steps, k, args)
-                    else:
-                        row = time_lammps(inp, k, status, args)
-                    runs.setdefault(name, []).append(row)
-                    print(f"  n {n} repeat {rep}: {name:22s} {row['rate']:.3e} p-steps/s, contacts {row['contacts']:.2f}, "
-                          f"rebuilds {row['rebuilds']}, cpu/wall {row['cpu_per_wall']:.2f}, load {row['loadavg_1min']:.2f}", flush=True)
+                with cpu_lock(block_lock, True):  # --hold repeat: one exclusive hold for all configurations of a repeat
+                    for engine, k in configs:
+                        name = f"graindrill {k or 1} thread{'s' if (k or 1) > 1 else ''}" if engine == "graindrill" else \
+                            f"LAMMPS {k} rank{'s' if k > 1 else ''}"
+                        if engine == "graindrill":
+                            row = time_graindrill(x, r, box, steps, k, args)
+                        else:
+                            row = time_lammps(inp, k, status, args)
+                        runs.setdefault(name, []).append(row)
+                        print(f"  n {n} repeat {rep}: {name:22s} {row['rate']:.3e} p-steps/s, contacts {row['contacts']:.2f}, "
+                              f"rebuilds {row['rebuilds']}, cpu/wall {row['cpu_per_wall']:.2f}, load {row['loadavg_1min']:.2f}", flush=True)
         base = statistics.median(v["rate"] for v in runs["LAMMPS 1 rank"]) if "LAMMPS 1 rank" in runs else None
         for name, rows in runs.items():
             med = statistics.median(v["rate"] for v in rows)
