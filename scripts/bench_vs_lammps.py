@@ -202,13 +202,18 @@ def print_table(results: list[dict]) -> None:
 
 def markdown_table(data: dict) -> str:
     """The docs table (docs/lammps.md) of a JSON written by this script."""
-    lines = ["| n | configuration | steps | contacts / particle | particle-steps/s (median) | repeats | vs LAMMPS serial | CPU / wall |",
-             "| --- | --- | --- | --- | --- | --- | --- | --- |"]
+    lines = ["| n | configuration | steps | contacts / particle | particle-steps/s (median) | repeats | "
+             "vs LAMMPS serial (ratio of medians) | same-repeat ratios | CPU / wall |",
+             "| --- | --- | --- | --- | --- | --- | --- | --- | --- |"]
     for r in data["results"]:
         vs = f"{r['vs_lammps_serial']:.2f}" if r["vs_lammps_serial"] else "-"
+        same = "-"
+        ref = next((q for q in data["results"] if q["n"] == r["n"] and q["config"] == "LAMMPS 1 rank"), None)
+        if ref is not None:
+            same = ", ".join(f"{a / b:.2f}" for a, b in zip(r["rates"], ref["rates"]))
         cpu = ", ".join(f"{c:.2f}" for c in r["cpu_per_wall"])
         lines.append(f"| {r['n']:,} | {r['config']} | {r['steps']} | {r['contacts_per_particle']:.2f} | "
-                     f"{r['median_particle_steps_per_s']:.3g} | {len(r['rates'])} | {vs} | {cpu} |")
+                     f"{r['median_particle_steps_per_s']:.3g} | {len(r['rates'])} | {vs} | {same} | {cpu} |")
     return "\n".join(lines)
 
 
