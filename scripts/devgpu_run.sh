@@ -77,8 +77,9 @@ for stage in "$@"; do
       done
       wait
       for rpm in ${SWEEP_RPMS:-180 240}; do tail -3 "$OUT/sweep_$rpm.log"; done ;;
-    refsweep)  # the reference and the sweep's rpms at once on the one GPU, in one call: the reference pours and caches the bed,
-               # the sweep runs start once it is there; all stop at REFSWEEP_TIMEOUT s from the stage's start (outputs flushed)
+    refsweep|refrig)  # the reference and the sweep's rpms at once on the one GPU, in one call: the reference pours and caches
+               # the bed, the sweep runs start once it is there; refrig adds the traction rig's RIG_SLIPS at 300 rpm (one process
+               # per slip); all stop at REFSWEEP_TIMEOUT s from the stage's start (outputs flushed; a point cut short keeps its rows)
       t0=$SECONDS; lim=${REFSWEEP_TIMEOUT:-520}
       bed=$(python3 -c "from graindrill.scene import load_scene; from graindrill.coupling.effect import bed_params_for; from graindrill.grain.bed import bed_path
 print(bed_path(bed_params_for(load_scene('scenes/${REF_SCENE:-reference}.toml', ['grain.shear_modulus_scale=$REF_G']))))")
@@ -89,27 +90,14 @@ print(bed_path(bed_params_for(load_scene('scenes/${REF_SCENE:-reference}.toml', 
         [ $((lim - (SECONDS - t0))) -gt 30 ] || break
         ref_run $((lim - (SECONDS - t0))) sweep_$rpm --set rotors.screws.rpm=$rpm --quiet &
       done
-      wait
-      for f in reference $(printf 'sweep_%s ' ${SWEEP_RPMS:-180 240}); do echo "== $f"; tail -4 "$OUT/$f.log"; done ;;
-    refrig)  # refsweep plus the traction rig's RIG_SLIPS at 300 rpm (one process per slip), all at once on the one GPU,
-             # all stopped at REFSWEEP_TIMEOUT s from the stage's start (outputs flushed; a point cut short keeps its rows)
-      t0=$SECONDS; lim=${REFSWEEP_TIMEOUT:-520}
-      bed=$(python3 -c "from graindrill.scene import load_scene; from graindrill.coupling.effect import bed_params_for; from graindrill.grain.bed import bed_path
-print(bed_path(bed_params_for(load_scene('scenes/${REF_SCENE:-reference}.toml', ['grain.shear_modulus_scale=$REF_G']))))")
-      ref_run $lim reference --quiet &
-      until [ -s "$bed" ] || [ $((SECONDS - t0)) -ge $lim ]; do sleep 2; done
-      [ -s "$bed" ] && echo "bed cached after $((SECONDS - t0)) s" || echo "no bed after $lim s"
-      for rpm in ${SWEEP_RPMS:-180 240}; do
-        [ $((lim - (SECONDS - t0))) -gt 30 ] || break
-        ref_run $((lim - (SECONDS - t0))) sweep_$rpm --set rotors.screws.rpm=$rpm --quiet &
-      done
-      for s in ${RIG_SLIPS:-1.0 0.9}; do
+      slips=$([ "$stage" = refrig ] && echo "${RIG_SLIPS:-1.0 0.9}")
+      for s in $slips; do
         timeout $((lim - (SECONDS - t0))) python3 -m graindrill.cli traction ${REF_SCENE:-reference} --rpm 300 --slip $s \
           "${REF_SETS[@]}" --set duration=${RIG_DURATION:-0.77} --out "$OUT/rig/slip$s" > "$OUT/rig_$s.log" 2>&1 &
       done
       wait
       for f in reference $(printf 'sweep_%s ' ${SWEEP_RPMS:-180 240}); do echo "== $f"; tail -4 "$OUT/$f.log"; done
-      for s in ${RIG_SLIPS:-1.0 0.9}; do echo "== rig $s"; tail -3 "$OUT/rig_$s.log"; done ;;
+      for s in $slips; do echo "== rig $s"; tail -3 "$OUT/rig_$s.log"; done ;;
     stability)  # the full cases (STAB_TESTS: node ids, run in that order); the record is appended per bound, so a stage stopped at its limit keeps the cases run
       GRAINDRILL_STABILITY_RECORD="$OUT/stability_record.jsonl" GRAINDRILL_STABILITY_DEVICE=cuda timeout ${STAB_TIMEOUT:-540} \
         python3 -m pytest ${STAB_TESTS:-tests/stability} -q -m gpu -p no:cacheprovider -o addopts="-ra" --durations=0 ${STAB_K:+-k "$STAB_K"} \
