@@ -22,7 +22,7 @@ from graindrill.backends import make_backend
 from graindrill.errors import SimulationError
 from graindrill.guards import Guards
 from graindrill.kinematics import heading_pitch, quat_from_heading_pitch_roll, rotmat, slip, twist_about_x, wrap_pi
-from graindrill.machine.drive import applied_torque, apply_drive
+from graindrill.machine.drive import applied_torque, apply_drive, rotor_actuators
 from graindrill.machine.mjcf import build_model
 from graindrill.machine.model_file import load_model_file
 from graindrill.machine.params import ROTOR_NAMES, RPM
@@ -51,14 +51,13 @@ class Simulation:
         self.model.opt.gravity[:] = phys.gravity
         m = self.model
         self.drive = self.params.drive
-        self.drive_gain = apply_drive(m, self.drive, self.params.prescribed_stiffness)  # before any backend copies the model
+        apply_drive(m, self.drive, self.params.prescribed_stiffness)  # before any backend copies the model
         self.data = mujoco.MjData(self.model)
         self.shell_id = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, "shell")
         self.body_ids = {n: mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) for n in ("shell", *ROTOR_NAMES)}
-        self.actuator_ids = np.array([mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_ACTUATOR, f"{r}_motor") for r in ROTOR_NAMES])
+        self.actuator_ids, self.rotor_dof = rotor_actuators(m)  # the motors and their hinges' dofs, ROTOR_NAMES order
         joint_ids = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, f"{r}_hinge") for r in ROTOR_NAMES]
         self.hinge_ids = dict(zip(ROTOR_NAMES, joint_ids))  # rotor name -> its hinge joint id
-        self.rotor_dof = np.array([m.jnt_dofadr[j] for j in joint_ids])
         free = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_JOINT, "shell_free")
         self.free_qpos = int(m.jnt_qposadr[free])
         self.free_dof = int(m.jnt_dofadr[free])
