@@ -62,9 +62,11 @@ def test_overburden_accelerates_free_particles_and_its_work_is_counted(tmp_path)
     grain, far = sim.effects
     area = (2 * gap + 2 * rad) ** 2
     assert far.area == pytest.approx(area, rel=1e-12) and far.n_loaded == n * n
-    for _ in range(4):  # the load is on from the first step's end
-        sim.step()
+    m = grain.state.to_numpy(order="index")["mass"]
+    sim.step()  # the load acts from the first step: one step gives its full impulse
     v0 = grain.state.to_numpy(order="index")["v"].copy()
+    one = -p * (area / (n * n)) * sim.model.opt.timestep / m
+    assert v0[:, 2] == pytest.approx(one, rel=1e-12)
     steps = 40
     for _ in range(steps):
         sim.step()

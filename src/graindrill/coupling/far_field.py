@@ -129,7 +129,9 @@ class FarFieldEffect(Effect):
         ramp = self.cfg.ramp
         return self.pressure if ramp <= 0.0 else self.pressure * min(1.0, t / ramp)
 
-    def before_step(self, ctx: EffectContext) -> None:
+    def prepare(self, ctx: EffectContext) -> None:
+        """Set this step's pressure (at the step's midpoint) before any ``before_step``: the grain's
+        substeps, which run in the dem effect's ``before_step``, feel it in the same step."""
         p = self.pressure_at(ctx.time + 0.5 * ctx.model.opt.timestep)
         if p != self.p_now:
             self.p_dev.fill_(p)
