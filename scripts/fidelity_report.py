@@ -3,6 +3,7 @@
     python scripts/fidelity_report.py --runs out/ref300 out/ref240 ... [--rig out/traction/traction.json ...]
         [--device "NVIDIA H200"] [--json docs/fidelity.json] [--merge]
         [--speed-png docs/fidelity_speed.png --labels "open front" "sealed nose"]
+        [--rpm-png docs/fidelity_rpm.png --series "RFT=rft_g3,rft_g4,rft_g5" "DEM 10 mm=..."]
 
 ``--merge`` keeps the runs and rig records already in the JSON (a run of the same name is replaced).
 """
@@ -13,7 +14,7 @@ import argparse
 import json
 from pathlib import Path
 
-from graindrill.fidelity import build, plot_speeds, table
+from graindrill.fidelity import build, plot_rpm, plot_speeds, table
 
 
 def main() -> None:
@@ -25,7 +26,17 @@ def main() -> None:
     p.add_argument("--merge", action="store_true", help="keep the records already in the JSON")
     p.add_argument("--speed-png", default=None, help="also plot the runs' axial speed against time since the rotors started")
     p.add_argument("--labels", nargs="*", default=None, help="legend labels of --runs for --speed-png (default: folder names)")
+    p.add_argument("--rpm-png", default=None, help="also plot speed against rpm for the --series (from the written JSON)")
+    p.add_argument("--series", nargs="*", default=[], help="LABEL=run1,run2,... : the runs of one line of --rpm-png")
     a = p.parse_args()
+    series = []
+    for s in a.series:
+        label, sep, names = s.partition("=")
+        if not sep or not names:
+            p.error(f"--series: {s!r} is not LABEL=run1,run2,...")
+        series.append((label, names.split(",")))
+    if a.rpm_png and not series:
+        p.error("--rpm-png needs at least one --series LABEL=run1,run2,...")
     if a.labels is not None and len(a.labels) != len(a.runs):
         p.error(f"--labels: {len(a.labels)} given, one per run folder ({len(a.runs)}) needed")
     rec = build([Path(r) for r in a.runs], [Path(r) for r in a.rig], a.device)
@@ -42,6 +53,12 @@ def main() -> None:
     if a.speed_png:
         plot_speeds([Path(r) for r in a.runs], Path(a.speed_png), a.labels)
         print(f"wrote {a.speed_png}")
+    if a.rpm_png:
+        try:
+            plot_rpm(rec, Path(a.rpm_png), series)
+        except KeyError as e:
+            p.error(str(e.args[0]))
+        print(f"wrote {a.rpm_png}")
 
 
 if __name__ == "__main__":

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from graindrill.fidelity import PAPER, build, part_forces, plot_speeds, table, verdict
+from graindrill.fidelity import PAPER, build, drive_torques, part_forces, plot_rpm, plot_speeds, table, verdict
 
 
 def _run(tmp_path, name, rpm, speed, slip):
@@ -31,6 +31,7 @@ def test_records_and_verdicts(tmp_path):
     for key in ("rpm", "grain_diameter", "shear_modulus_scale", "drive", "device", "mean_speed_mps", "mean_slip",
                 "steady_speed_mps", "displacement_m", "sim_s"):
         assert key in ra
+    assert ra["material"] == "spec table" and ra["torque_Nm"] is None  # no material named, no timeseries
     json.dumps(rec, allow_nan=False)
     assert "| a | 300 |" in table(rec)
     assert verdict({"rpm": 123.0, "mean_speed_mps": 1.0, "mean_slip": 0.5})["meets_goal"] is None
@@ -54,8 +55,28 @@ def test_part_forces_grouped_over_the_second_half_of_the_drive(tmp_path):
     assert part_forces(tmp_path, 0.85) is None  # fewer than 4 rows of drive
 
 
+def test_drive_torques_are_magnitudes_over_the_same_window(tmp_path):
+    """Screws of opposite handedness turn with torques of opposite sign: the record keeps the mean
+    of their magnitudes, over the second half of the drive (0.55-0.9 s for a start at 0.2 s)."""
+    late = {"screw1_torque": 4.0, "screw2_torque": -4.0, "screw3_torque": -6.0, "screw4_torque": 6.0, "conveyor_torque": -2.0}
+    lines = [",".join(["t", *late])]
+    for ti in [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9]:
+        lines.append(",".join([f"{ti}"] + [f"{(v if ti >= 0.55 else 99.0)}" for v in late.values()]))
+    (tmp_path / "timeseries.csv").write_text("\n".join(lines) + "\n")
+    assert drive_torques(tmp_path, 0.2) == {"screw": 5.0, "conveyor": 2.0}
+    assert drive_torques(tmp_path, 0.85) is None
+
+
 def test_speed_plot_of_run_folders(tmp_path):
     d = _run(tmp_path, "a", 300.0, 0.04, 0.95)
     (d / "timeseries.csv").write_text("t,axial_speed\n0,0\n0.1,0.2\n0.2,0.1\n")
     plot_speeds([d], tmp_path / "s.png", ["a run"])
     assert (tmp_path / "s.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_rpm_plot_of_named_runs(tmp_path):
+    rec = build([_run(tmp_path, "a", 180.0, 0.01, 0.97), _run(tmp_path, "b", 300.0, 0.04, 0.95)])
+    plot_rpm(rec, tmp_path / "r.png", [("ours", ["b", "a"])])
+    assert (tmp_path / "r.png").read_bytes()[:4] == b"\x89PNG"
+    with pytest.raises(KeyError, match="no run named"):
+        plot_rpm(rec, tmp_path / "r.png", [("ours", ["c"])])

@@ -32,6 +32,7 @@ def run_record(folder: Path, device_name: str | None = None) -> dict[str, Any]:
     grain = sc.get("grain", {})
     dem = sc["effects"]["grain"] == "dem"  # RFT has no grain size or stiffness
     rpm = float(sc["rotors"]["screws"]["rpm"])
+    start = float(sc["rotors"]["screws"].get("start", 0.0))
     return {"name": folder.name, "rpm": rpm, "grain_diameter": grain.get("diameter", 0.006) if dem else None,
             "shear_modulus_scale": grain.get("shear_modulus_scale", 1.0) if dem else None, "grain": sc["effects"]["grain"],
             "drive": sc["machine"].get("drive", "servo"), "release_time": sc["pose"].get("release_time", 0.0),
@@ -41,31 +42,57 @@ def run_record(folder: Path, device_name: str | None = None) -> dict[str, Any]:
             "wall_s": s.get("wall_s"), "n_particles": s.get("n_particles"),
             "shell_nose_length": sc["machine"].get("shell_nose_length", 0.0),
             "shell_intake_radius": sc["machine"].get("shell_intake_radius", 0.0),
-            "parts_force_axial_N": part_forces(folder, float(sc["rotors"]["screws"].get("start", 0.0))) if dem else None}
+            "material": (grain.get("material") or "spec table") if dem else None,
+            "torque_Nm": drive_torques(folder, start),
+            "parts_force_axial_N": part_forces(folder, start) if dem else None}
+
+
+def _steady_window(folder: Path, start: float) -> tuple[dict[str, np.ndarray], np.ndarray] | None:
+    """The run's timeseries and a mask of the second half of its driven period (from ``start``,
+    the rotors' start, s); None without a timeseries of at least four driven rows."""
+    path = Path(folder) / "timeseries.csv"
+    if not path.is_file():
+        return None
+    ts = read_timeseries(path)
+    t = ts["t"]
+    drive = t >= start - 1e-9
+    if drive.sum() < 4:
+        return None
+    return ts, drive & (t >= t[drive][0] + 0.5 * (t[drive][-1] - t[drive][0]))
 
 
 def part_forces(folder: Path, start: float) -> dict[str, float] | None:
     """Mean axial grain force (N, + forward) on each kind of machine part over the second half of
     the driven period (from ``start``, the rotors' start, s), summed over the four screws:
     ``tube``, ``drums``, ``noses``, ``blades``, ``conveyor``; None without ``grain.part_forces``."""
-    path = Path(folder) / "timeseries.csv"
-    if not path.is_file():
+    got = _steady_window(folder, start)
+    if got is None:
         return None
-    ts = read_timeseries(path)
+    ts, sel = got
     cols = [k for k in ts if k.endswith("_force_axial") and k != "grain_force_axial"]
-    if not cols or len(ts["t"]) < 4:
+    if not cols:
         return None
-    t = ts["t"]
-    drive = t >= start - 1e-9
-    if drive.sum() < 4:
-        return None
-    sel = drive & (t >= t[drive][0] + 0.5 * (t[drive][-1] - t[drive][0]))
     out: dict[str, float] = {}
     for k in cols:
         body, part = k[: -len("_force_axial")].split("_", 1)
         kind = {"shell": "tube", "conveyor": "conveyor"}.get(body) or {"drum": "drums", "nose": "noses"}.get(part, "blades")
         out[kind] = out.get(kind, 0.0) + float(np.mean(ts[k][sel]))
-    out["window_s"] = [float(t[sel][0]), float(t[sel][-1])]
+    out["window_s"] = [float(ts["t"][sel][0]), float(ts["t"][sel][-1])]
+    return out
+
+
+def drive_torques(folder: Path, start: float) -> dict[str, float] | None:
+    """Mean drive torque magnitudes (N m) over the same window as :func:`part_forces`: ``screw``,
+    the mean over the four screws of each one's |mean torque| (their senses differ with
+    handedness), and ``conveyor``; None without a timeseries."""
+    got = _steady_window(folder, start)
+    if got is None:
+        return None
+    ts, sel = got
+    screws = [abs(float(np.mean(ts[f"screw{i}_torque"][sel]))) for i in range(1, 5) if f"screw{i}_torque" in ts]
+    out = {"screw": float(np.mean(screws)) if screws else None}
+    if "conveyor_torque" in ts:
+        out["conveyor"] = abs(float(np.mean(ts["conveyor_torque"][sel])))
     return out
 
 
@@ -144,6 +171,39 @@ def plot_speeds(folders: Iterable[Path], png: Path, labels: Iterable[str] | None
     ax.set_ylabel("axial speed (m/s)")
     ax.set_xlim(left=-0.05)
     ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(png, dpi=120)
+    plt.close(fig)
+
+
+def plot_rpm(record: dict[str, Any], png: Path, series: Iterable[tuple[str, list[str]]]) -> None:
+    """Speed (m/s) against screw speed (rpm): the paper's mean speeds, and one line per
+    ``(label, [run names])`` of ``record["runs"]``, each run at its steady speed (the second half of
+    its drive; the mean where it has none), on log axes so that the paper's x3.49 over x1.67 reads
+    as a slope; written to ``png``."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    by_name = {r["name"]: r for r in record["runs"]}
+    fig, ax = plt.subplots(figsize=(6, 4))
+    rpm = sorted(PAPER)
+    ax.plot(rpm, [PAPER[k][0] for k in rpm], "k-o", label="paper (mean)")
+    for label, names in series:
+        missing = [n for n in names if n not in by_name]
+        if missing:
+            raise KeyError(f"plot_rpm: no run named {missing} in the record")
+        rows = sorted((by_name[n] for n in names), key=lambda r: r["rpm"])
+        v = [r["steady_speed_mps"] if r["steady_speed_mps"] is not None else r["mean_speed_mps"] for r in rows]
+        ax.plot([r["rpm"] for r in rows], v, "-s", label=label)
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xticks(rpm, [f"{k:g}" for k in rpm])
+    ax.set_xlabel("screw speed (rpm)")
+    ax.set_ylabel("axial speed (m/s)")
+    ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(png, dpi=120)
