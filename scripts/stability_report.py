@@ -64,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.cache:
             env["GRAINDRILL_STABILITY_CACHE"] = args.cache
         marks = ("gpu" if args.full_only else "gpu or not gpu") if args.device == "cuda" else "not gpu"
-        cmd = [sys.executable, "-m", "pytest", str(ROOT / "tests" / "stability"), "-q", "-m", marks, "-p", "no:cacheprovider"]
+        cmd = [sys.executable, "-m", "pytest", str(ROOT / "tests" / "stability"), "-q", "-m", marks, "-p", "no:cacheprovider",
+               "-o", "addopts=-ra"]  # one process (no xdist workers): the record's rows keep the tests' order
         if args.k:
             cmd += ["-k", args.k]
         t0 = time.time()

@@ -13,6 +13,7 @@ import warp as wp  # noqa: E402
 if hasattr(wp.config, "log_level"):
     wp.config.log_level = 40  # errors only
 wp.config.verbose = False
+wp.config.enable_backward = False  # as graindrill.warp_setup.init_warp: no adjoints compiled, the same module hashes
 
 
 @pytest.fixture(scope="session", autouse=True)
