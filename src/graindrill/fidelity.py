@@ -186,6 +186,7 @@ def plot_rpm(record: dict[str, Any], png: Path, series: Iterable[tuple[str, list
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     by_name = {r["name"]: r for r in record["runs"]}
     fig, ax = plt.subplots(figsize=(6, 4))
@@ -201,6 +202,7 @@ def plot_rpm(record: dict[str, Any], png: Path, series: Iterable[tuple[str, list
     ax.set_xscale("log")
     ax.set_yscale("log")
     ax.set_xticks(rpm, [f"{k:g}" for k in rpm])
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("screw speed (rpm)")
     ax.set_ylabel("axial speed (m/s)")
     ax.grid(alpha=0.3, which="both")
