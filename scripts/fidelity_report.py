@@ -4,6 +4,7 @@
         [--device "NVIDIA H200"] [--json docs/fidelity.json] [--merge]
         [--speed-png docs/fidelity_speed.png --labels "open front" "sealed nose"]
         [--rpm-png docs/fidelity_rpm.png --series "RFT=rft_g3,rft_g4,rft_g5" "DEM 10 mm=..."]
+    python scripts/fidelity_report.py --window 0.30 0.40 --runs out/a out/b   # means over one window, JSON; no record written
 
 ``--merge`` keeps the runs and rig records already in the JSON (a run of the same name is replaced).
 """
@@ -14,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from graindrill.fidelity import build, plot_rpm, plot_speeds, table
+from graindrill.fidelity import build, plot_rpm, plot_speeds, table, window_means
 
 
 def main() -> None:
@@ -28,7 +29,18 @@ def main() -> None:
     p.add_argument("--labels", nargs="*", default=None, help="legend labels of --runs for --speed-png (default: folder names)")
     p.add_argument("--rpm-png", default=None, help="also plot speed against rpm for the --series (from the written JSON)")
     p.add_argument("--series", nargs="*", default=[], help="LABEL=run1,run2,... : the runs of one line of --rpm-png")
+    p.add_argument("--window", nargs=2, type=float, default=None, metavar=("T0", "T1"),
+                   help="only print each --runs folder's means over T0 <= t <= T1 (s) as JSON lines (run or rig-point folders)")
     a = p.parse_args()
+    if a.window is not None:
+        if not a.runs or a.window[1] < a.window[0]:
+            p.error("--window T0 T1 needs T0 <= T1 and at least one --runs folder")
+        for r in a.runs:
+            try:
+                print(json.dumps(window_means(Path(r), *a.window)))
+            except (OSError, ValueError) as e:
+                p.error(str(e))
+        return
     series = []
     for s in a.series:
         label, sep, names = s.partition("=")

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from graindrill.fidelity import PAPER, build, drive_torques, part_forces, plot_rpm, plot_speeds, table, verdict
+from graindrill.fidelity import PAPER, build, drive_torques, part_forces, plot_rpm, plot_speeds, table, verdict, window_means
 
 
 def _run(tmp_path, name, rpm, speed, slip):
@@ -65,6 +65,22 @@ def test_drive_torques_are_magnitudes_over_the_same_window(tmp_path):
     (tmp_path / "timeseries.csv").write_text("\n".join(lines) + "\n")
     assert drive_torques(tmp_path, 0.2) == {"screw": 5.0, "conveyor": 2.0}
     assert drive_torques(tmp_path, 0.85) is None
+
+
+def test_window_means_over_an_explicit_window(tmp_path):
+    """Means over the rows in [t0, t1] only: speed, slip, grain force, parts and torques."""
+    lines = ["t,axial_speed,slip,grain_force_axial,shell_tube_force_axial,screw1_torque,screw2_torque"]
+    for i, ti in enumerate([0.0, 0.1, 0.2, 0.3, 0.4]):
+        inside = 0.1 <= ti <= 0.3
+        lines.append(f"{ti},{0.1 * i if inside else 9.0},{0.9 if inside else 0.0},{10.0 * i if inside else 99.0},-5.0,"
+                     f"{3.0 if inside else 99.0},{-1.0 if inside else 99.0}")
+    (tmp_path / "timeseries.csv").write_text("\n".join(lines) + "\n")
+    w = window_means(tmp_path, 0.1, 0.3)
+    assert w["window_s"] == [0.1, 0.3] and w["speed_mps"] == pytest.approx(0.2) and w["slip"] == pytest.approx(0.9)
+    assert w["grain_force_axial_N"] == pytest.approx(20.0) and w["parts_force_axial_N"]["tube"] == -5.0
+    assert w["torque_Nm"] == {"screw": 2.0}
+    with pytest.raises(ValueError, match="no output row"):
+        window_means(tmp_path, 0.41, 0.5)
 
 
 def test_speed_plot_of_run_folders(tmp_path):

@@ -61,18 +61,12 @@ def _steady_window(folder: Path, start: float) -> tuple[dict[str, np.ndarray], n
     return ts, drive & (t >= t[drive][0] + 0.5 * (t[drive][-1] - t[drive][0]))
 
 
-def part_forces(folder: Path, start: float) -> dict[str, float] | None:
-    """Mean axial grain force (N, + forward) on each kind of machine part over the second half of
-    the driven period (from ``start``, the rotors' start, s), summed over the four screws:
-    ``tube``, ``drums``, ``noses``, ``blades``, ``conveyor``; None without ``grain.part_forces``."""
-    got = _steady_window(folder, start)
-    if got is None:
-        return None
-    ts, sel = got
+def _parts_over(ts: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, Any] | None:
+    """Per-kind sums of the per-part axial force columns, averaged over the rows ``sel``."""
     cols = [k for k in ts if k.endswith("_force_axial") and k != "grain_force_axial"]
     if not cols:
         return None
-    out: dict[str, float] = {}
+    out: dict[str, Any] = {}
     for k in cols:
         body, part = k[: -len("_force_axial")].split("_", 1)
         kind = {"shell": "tube", "conveyor": "conveyor"}.get(body) or {"drum": "drums", "nose": "noses"}.get(part, "blades")
@@ -81,19 +75,43 @@ def part_forces(folder: Path, start: float) -> dict[str, float] | None:
     return out
 
 
+def _torques_over(ts: dict[str, np.ndarray], sel: np.ndarray) -> dict[str, float | None]:
+    """The four screws' mean |mean torque| and the conveyor's |mean torque| over the rows ``sel``."""
+    screws = [abs(float(np.mean(ts[f"screw{i}_torque"][sel]))) for i in range(1, 5) if f"screw{i}_torque" in ts]
+    out: dict[str, float | None] = {"screw": float(np.mean(screws)) if screws else None}
+    if "conveyor_torque" in ts:
+        out["conveyor"] = abs(float(np.mean(ts["conveyor_torque"][sel])))
+    return out
+
+
+def part_forces(folder: Path, start: float) -> dict[str, float] | None:
+    """Mean axial grain force (N, + forward) on each kind of machine part over the second half of
+    the driven period (from ``start``, the rotors' start, s), summed over the four screws:
+    ``tube``, ``drums``, ``noses``, ``blades``, ``conveyor``; None without ``grain.part_forces``."""
+    got = _steady_window(folder, start)
+    return None if got is None else _parts_over(*got)
+
+
 def drive_torques(folder: Path, start: float) -> dict[str, float] | None:
     """Mean drive torque magnitudes (N m) over the same window as :func:`part_forces`: ``screw``,
     the mean over the four screws of each one's |mean torque| (their senses differ with
     handedness), and ``conveyor``; None without a timeseries."""
     got = _steady_window(folder, start)
-    if got is None:
-        return None
-    ts, sel = got
-    screws = [abs(float(np.mean(ts[f"screw{i}_torque"][sel]))) for i in range(1, 5) if f"screw{i}_torque" in ts]
-    out = {"screw": float(np.mean(screws)) if screws else None}
-    if "conveyor_torque" in ts:
-        out["conveyor"] = abs(float(np.mean(ts["conveyor_torque"][sel])))
-    return out
+    return None if got is None else _torques_over(*got)
+
+
+def window_means(folder: Path, t0: float, t1: float) -> dict[str, Any]:
+    """Means over the output rows with ``t0 <= t <= t1`` (s) of a run or rig-point folder: axial
+    speed (m/s), slip, grain axial force (N), the part forces and drive torques as in
+    :func:`part_forces` and :func:`drive_torques`; for comparing runs over one common window."""
+    ts = read_timeseries(Path(folder) / "timeseries.csv")
+    sel = (ts["t"] >= t0 - 1e-9) & (ts["t"] <= t1 + 1e-9)
+    if not sel.any():
+        raise ValueError(f"window_means: no output row of {folder} in [{t0}, {t1}] s")
+    return {"name": Path(folder).name, "window_s": [float(ts["t"][sel][0]), float(ts["t"][sel][-1])],
+            "speed_mps": float(np.mean(ts["axial_speed"][sel])), "slip": float(np.mean(ts["slip"][sel])),
+            "grain_force_axial_N": float(np.mean(ts["grain_force_axial"][sel])) if "grain_force_axial" in ts else None,
+            "parts_force_axial_N": _parts_over(ts, sel), "torque_Nm": _torques_over(ts, sel)}
 
 
 def _num(v: Any) -> float | None:
